@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from formation_mpc.trajectory.enumeration import warm_up
@@ -122,18 +122,25 @@ def _col(xs: np.ndarray, k: int) -> tuple[float, float, float]:
     return (float(xs[0, k]), float(xs[1, k]), float(xs[2, k]))
 
 
+def _py_objective(
+    xs: np.ndarray, seq: tuple[int, ...], st_: TrajectorySettings, obstacles: tuple = ()
+) -> float | None:
+    """Max (or mean) over members of the Python cost of ``seq``; None if one is infeasible."""
+    costs = [_py_sequence_cost(_col(xs, k), seq, st_, obstacles) for k in range(xs.shape[1])]
+    if any(c is None for c in costs):
+        return None
+    return max(costs) if st_.robust_objective == "max" else sum(costs) / len(costs)  # type: ignore
+
+
 def _py_robust(
     xs: np.ndarray, st_: TrajectorySettings, obstacles: tuple = ()
 ) -> tuple[float, tuple[int, ...]]:
-    """Min over sequences of the max over members of the Python cost (all members feasible)."""
+    """Min over sequences of the max (mean) over members of the Python cost (all feasible)."""
     best, arg = math.inf, ()
     for seq in itertools.product(range(4), repeat=st_.n_control):
-        costs = [_py_sequence_cost(_col(xs, k), seq, st_, obstacles) for k in range(xs.shape[1])]
-        if any(c is None for c in costs):
-            continue
-        worst = max(costs)  # type: ignore[type-var]
-        if worst < best:
-            best, arg = worst, seq
+        value = _py_objective(xs, seq, st_, obstacles)
+        if value is not None and value < best:
+            best, arg = value, seq
     return best, arg
 
 
@@ -204,3 +211,38 @@ def test_robust_enumeration_with_near_and_far_obstacles_is_the_python_min_max() 
     assert math.isfinite(best)
     assert cmd.robust_cost == pytest.approx(best, rel=1e-9)
     assert cmd.corner_index == seq
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    x=st.floats(-2.5, 2.5),
+    y=st.floats(-2.5, 2.5),
+    th=st.floats(-3.2, 3.2),
+    spread=st.floats(0.0, 0.3),
+    members=st.integers(0, 7),
+    nc=st.integers(1, 3),
+    objective=st.sampled_from(["max", "mean"]),
+    obstacles=st.booleans(),
+    seed=st.integers(0, 2**16),
+)
+def test_robust_branch_and_bound_is_the_python_min_max(
+    x: float, y: float, th: float, spread: float, members: int, nc: int, objective: str,
+    obstacles: bool, seed: int,
+) -> None:  # fmt: skip
+    """The pruned depth-first search returns the brute force's optimum (max and mean)."""
+    x0 = np.array([x, y, th])
+    assume(float(x0 @ x0) > 0.15**2)  # outside Θ: the robust enumeration runs
+    rng = np.random.default_rng(seed)
+    extra = x0[:, None] + rng.normal(0.0, spread, (3, members))
+    xs = np.hstack([x0[:, None], extra])
+    obs = OBSTACLES if obstacles else ()
+    st_ = TrajectorySettings(n_control=nc, mode="robust", robust_objective=objective,  # type: ignore[arg-type]
+                             obstacles=obs, clearance=0.0)  # fmt: skip
+    py_obs = tuple((o.x, o.y, o.radius) for o in obs)
+    best, _seq = _py_robust(xs, st_, py_obs)
+    assume(math.isfinite(best))  # some sequence keeps every member feasible
+    cmd = TrajectoryMPC(st_).solve(x0, robust_states=extra)
+    assert cmd.robust_cost == pytest.approx(best, rel=1e-9)
+    # the chosen corners (4 = rest once every member is in Θ, any corner in Python) score it
+    chosen = tuple(0 if c == 4 else c for c in cmd.corner_index)
+    assert _py_objective(xs, chosen, st_, py_obs) == pytest.approx(best, rel=1e-9)
