@@ -2,7 +2,7 @@
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_grid.py [--random 200] [--out FILE.md]
 
-Default settings (the compiled core, Nc = 5), the exact plant, nominal and with wheel noise std
+Default settings (the compiled core, Nc = 6), the exact plant, nominal and with wheel noise std
 0.05 (seed = start index), as ``tests/test_trajectory_grid.py`` (same starts, same order, same
 seeds): 10 s per grid start. Random starts (seeded, x, y uniform in [−2.5, 2.5], θ uniform in
 [−π, π)) run 12 s: their headings are off the heading lattice θ0 + k·2αδ that the grid's
@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Command: `python benchmarks/bench_grid.py --random {args.random}` — "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, 2 cores shared (load "
         f"{load0:.1f} before, {os.getloadavg()[0]:.1f} after). Default settings (compiled, "
-        "Nc = 5, refinement in Θ on); worst / median over the converged starts; final distance: "
+        f"Nc = {TrajectorySettings().n_control}, refinement in Θ on); worst / median over the "
+        "converged starts; final distance: "
         "|(x, y, θ)| to the goal at the end of the run (the paper's law rests on the rim, 0.1).",
         "",
         "## The grid (10 s, as tests/test_trajectory_grid.py)",

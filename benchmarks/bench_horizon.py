@@ -44,8 +44,8 @@ CONFIGS: tuple[tuple[str, str, int, int], ...] = (
     ("numpy Nc=4 (old default)", "numpy", 4, 2),
     ("compiled Nc=4", "compiled", 4, 2),
     ("compiled Nc=5, no refinement (rests on Θ's rim)", "compiled", 5, 0),
-    ("compiled Nc=5", "compiled", 5, 2),
-    ("compiled Nc=6", "compiled", 6, 2),
+    ("compiled Nc=5 (previous default)", "compiled", 5, 2),
+    ("compiled Nc=6 (default)", "compiled", 6, 2),
 )
 """(name, backend, Nc, refine_levels): the refinement inside Θ (trajectory/refine.py) is on by
 default (2 levels); the "no refinement" row is the paper's law, 0 in Θ."""

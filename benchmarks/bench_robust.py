@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", type=Path, default=Path(__file__).with_name("RESULTS_robust.md"))
     args = p.parse_args(argv)
+    load0 = os.getloadavg()[0]
     warm_up()
     base = load_scenario(SCENARIO)
     laws = compile_mode_laws(base.formation, base.trajectory.alpha, None)
@@ -59,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Command: `python benchmarks/bench_robust.py --seeds {' '.join(map(str, args.seeds))}` "
         f"— {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; scenario "
-        "`examples/scenarios/v7_robust.toml`, nominal = the same with trajectory.mode nominal.",
+        "`examples/scenarios/v7_robust.toml`, nominal = the same with trajectory.mode nominal; "
+        f"Nc = {base.trajectory.n_control}; 2 cores shared (load {load0:.1f} before, "
+        f"{os.getloadavg()[0]:.1f} after).",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),

@@ -60,7 +60,7 @@ def park(
     delta: Annotated[
         str | None, Opt("--delta", metavar="FLOAT", help="Sampling interval [s] (default π/24).")
     ] = None,
-    nc: Annotated[str | None, Opt("--nc", metavar="INT", help="Control horizon Nc (5).")] = None,
+    nc: Annotated[str | None, Opt("--nc", metavar="INT", help="Control horizon Nc (6).")] = None,
     np_: Annotated[
         str | None, Opt("--np", metavar="INT", help="Prediction horizon Np (16).")
     ] = None,
@@ -94,7 +94,7 @@ def park(
     d = _number("delta", delta, math.pi / 24)
     if not 1e-3 <= d <= 1.0:
         raise InputError("delta", f"must be in [0.001, 1] s, got {d}")
-    n_c = _integer("nc", nc, 5)
+    n_c = _integer("nc", nc, 6)
     n_p = _integer("np", np_, 16)
     if not 1 <= n_c <= 8:
         raise InputError("nc", f"must be in [1, 8], got {n_c}")

@@ -110,7 +110,7 @@ class TrajectoryTable(Table):
     """``[trajectory]``: the trajectory layer's settings (§5.1)."""
 
     delta: Positive = math.pi / 24
-    n_control: Annotated[int, Field(ge=1, le=MAX_N_CONTROL)] = 5
+    n_control: Annotated[int, Field(ge=1, le=MAX_N_CONTROL)] = 6
     n_predict: Annotated[int, Field(ge=1, le=MAX_N_PREDICT)] = 16
     alpha: Share = 0.7
     target_radius: Length = 0.1

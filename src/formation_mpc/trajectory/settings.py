@@ -70,7 +70,7 @@ class TrajectorySettings:
     """
 
     delta: float = math.pi / 24
-    n_control: int = 5
+    n_control: int = 6
     n_predict: int = 16
     alpha: float = 0.7
     target_radius: float = 0.1
@@ -81,7 +81,7 @@ class TrajectorySettings:
     mode: Literal["nominal", "robust"] = "nominal"
     robust_objective: Literal["max", "mean"] = "max"
     beam_width: int = 128
-    max_exhaustive: int = 5
+    max_exhaustive: int = 6
     robust_maxiter: int = 30
     robust_popsize: int = 6
     robust_bound: float = 3.0
