@@ -89,10 +89,14 @@ IntArray = NDArray[np.int64]
 
 
 # Relative slack of the "docked" test. A docking follower stops at its entry into the ball
-# (radius shrunk by 1e-9, trajectory.target.ENTRY_SHRINK), but an event loop that resolves time
-# to 1e-9 s can stop it up to ~1.4e-9 m short at full speed — just outside the ball, where its
-# next entry stop (~1e-10 s) is below that resolution too, so it would stand there for ever.
-DOCK_BALL_SLACK = 1e-6
+# (radius shrunk by 1e-9, trajectory.target.ENTRY_SHRINK), but a clock cannot resolve that
+# instant: the simulation's event loop resolves time to 1e-9 s, and a distributed run's
+# wall-clock seconds since the Unix epoch (float64 at ~1.8e9 s) to 2.4e-7 s, which at the
+# largest wheel speeds (|v|, |w| ≤ 2) is up to 4.8e-7 m or rad. A follower stopped that far
+# outside the ball faces a next entry stop (< 1e-6 s) too short for any clock to act on and
+# stands there for ever (measured: 3.8e-8 m outside a 0.02 m ball in a distributed run). The
+# slack, 2e-6 at a 0.02 m ball, covers it four times over.
+DOCK_BALL_SLACK = 1e-4
 
 
 def online_fallback(laws: ModeLaws) -> Callable[[int], Any]:
