@@ -30,6 +30,33 @@ _SIGNS = np.array([[1.0, -1.0, 1.0, -1.0, 0.0], [1.0, -1.0, -1.0, 1.0, 0.0]])
 
 
 @njit(cache=True)
+def _to_go(x, y, th, t_rem, speed, ball, kappa):
+    """A lower bound of the cost (25) still to come from ``(x, y, θ)`` (not in Θ) in ``t_rem``.
+
+    Every corner and every leg of the tail moves ``|p|`` or ``|θ|`` (one of them) at most at
+    ``speed = 2α``, and the running cost stops no earlier than at the ball (radius ``ball``
+    ≥ the entry stop's and Θ's test radius), so ``L ≥ (|p| − speed·t)²`` and
+    ``L ≥ (|p| + |θ| − speed·t)²/2`` until then; a state that cannot reach the ball within
+    ``t_rem`` also pays ``κ·W ≥ κ·|p_end|³/3`` (32). Scaled by ``1 − 1e-6`` against rounding.
+    """
+    r = math.hypot(x, y)
+    n = r + abs(th)
+    best = 0.0
+    if r > ball:
+        tau = min(t_rem, (r - ball) / speed)
+        e = r - speed * tau
+        best = (r**3 - e**3) / (3.0 * speed)
+        if tau == t_rem and e > ball:
+            best += kappa * e**3 / 3.0
+    lim = math.sqrt(2.0) * ball
+    if n > lim:
+        tau = min(t_rem, (n - lim) / speed)
+        e = n - speed * tau
+        best = max(best, (n**3 - e**3) / (6.0 * speed))
+    return best * (1.0 - 1e-6)
+
+
+@njit(cache=True)
 def enumerate_nominal(
     x0, nc, n_p, delta, alpha, radius, ratio, kappa, two, offs, cen, r2, bh, bb, prune, warm_code,
     keep2,
@@ -96,12 +123,18 @@ def enumerate_nominal(
     best, best_score, best_total, best_ok = -1, math.inf, 0.0, False
     hit, hit_score, hit_total, hit_ok = -1, 0.0, 0.0, False
     duration = (n_p - nc) * delta
+    speed, ball = 2.0 * alpha, radius * (1.0 + 1e-6)
     for leaf in range(lo, hi):
-        # tails cost >= 0: a leaf whose running cost already exceeds the best score cannot be
-        # the first minimum (the margin covers rounding); the warm leaf is always scored
+        # a leaf whose running cost plus a lower bound of its tail (_to_go) already exceeds the
+        # best score cannot be the first minimum (the margin covers rounding); the warm leaf is
+        # always scored
         margin = 1e-9 * (1.0 + abs(best_score))
-        if best >= 0 and seq[leaf] != warm_code and cs[leaf] > best_score + margin:
-            continue
+        if best >= 0 and seq[leaf] != warm_code:
+            lower = cs[leaf]
+            if not fz[leaf]:
+                lower += _to_go(xs[leaf], ys[leaf], ts[leaf], duration, speed, ball, kappa)
+            if lower > best_score + margin:
+                continue
         tot, ok, _w = _both_tails(
             xs[leaf],
             ys[leaf],
@@ -188,33 +221,6 @@ def _robust_step(d, cid, xs, ys, ts, cs, fz, alpha, delta, radius, active, geo, 
         xs[d + 1, k], ys[d + 1, k], ts[d + 1, k], cs[d + 1, k] = xn, yn, tn, cs[d, k] + dc
         fz[d + 1, k] = fz[d, k] or ent
     return True
-
-
-@njit(cache=True)
-def _to_go(x, y, th, t_rem, speed, ball, kappa):
-    """A lower bound of the cost (25) still to come from ``(x, y, θ)`` (not in Θ) in ``t_rem``.
-
-    Every corner and every leg of the tail moves ``|p|`` or ``|θ|`` (one of them) at most at
-    ``speed = 2α``, and the running cost stops no earlier than at the ball (radius ``ball``
-    ≥ the entry stop's and Θ's test radius), so ``L ≥ (|p| − speed·t)²`` and
-    ``L ≥ (|p| + |θ| − speed·t)²/2`` until then; a state that cannot reach the ball within
-    ``t_rem`` also pays ``κ·W ≥ κ·|p_end|³/3`` (32). Scaled by ``1 − 1e-6`` against rounding.
-    """
-    r = math.hypot(x, y)
-    n = r + abs(th)
-    best = 0.0
-    if r > ball:
-        tau = min(t_rem, (r - ball) / speed)
-        e = r - speed * tau
-        best = (r**3 - e**3) / (3.0 * speed)
-        if tau == t_rem and e > ball:
-            best += kappa * e**3 / 3.0
-    lim = math.sqrt(2.0) * ball
-    if n > lim:
-        tau = min(t_rem, (n - lim) / speed)
-        e = n - speed * tau
-        best = max(best, (n**3 - e**3) / (6.0 * speed))
-    return best * (1.0 - 1e-6)
 
 
 @njit(cache=True)
