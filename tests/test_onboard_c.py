@@ -438,7 +438,9 @@ def test_gate_rejects_exactly_what_python_rejects(target: tg.Target, setup, auth
     verdict for every message, naming the same reason: every single-byte corruption of a tagged
     parameter and state message (3 flips per byte), a wrong key, a tag for other receivers only,
     a sibling posing as the coordinator or the parent, a relabelled tag, replays, a wrong
-    vehicle column, oversize; the genuine messages decode to the same values."""
+    vehicle column, oversize, an authentic epoch from the future and sequence jump (rejected and
+    not recorded: the genuine message after each passes); the genuine messages decode to the
+    same values."""
     got = _auth_run(target, setup, auth)["gate"]
     py = auth["gate"]
     c = [
@@ -447,8 +449,15 @@ def test_gate_rejects_exactly_what_python_rejects(target: tg.Target, setup, auth
     ]
     assert c == py
     accepted = [lab for lab, v in zip(auth["labels"], py, strict=True) if not isinstance(v, str)]
-    assert accepted == ["genuine", "genuine, newer (docking)", "new epoch", "parent genuine",
-                        "parent genuine, newer"]  # fmt: skip
+    assert accepted == ["genuine", "genuine, newer (docking)", "new epoch",
+                        "genuine after a future epoch", "genuine after a sequence jump",
+                        "parent genuine", "parent genuine, newer",
+                        "parent genuine after both"]  # fmt: skip
+    rejected = {lab: v for lab, v in zip(auth["labels"], py, strict=True) if isinstance(v, str)}
+    assert rejected["epoch from the future"] == "epoch-future"
+    assert rejected["parent epoch from the future"] == "epoch-future"
+    assert rejected["sequence jump"] == "seq-jump"
+    assert rejected["parent sequence jump"] == "seq-jump"
     flips = [v for lab, v in zip(auth["labels"], py, strict=True) if "flip" in lab]
     assert all(isinstance(v, str) for v in flips) and len(flips) == 3 * (
         140 + 8 + 3 * 18 + 80 + 8 + 2 * 18
@@ -553,7 +562,8 @@ def test_firmware_loop_drives_a_vehicle_of_the_runtime(setup, auth) -> None:
     """examples/firmware: firmware_loop.c (host build) behind shim.FirmwareVehicle drives the
     deepest follower among Python vehicles and the coordinator (tagged messages, the runtime's
     tick, the scenario's noise): it parks within the docking ball (slot tolerance) of its slot
-    as the Python vehicle does in the same run, on the same path within 0.05 m."""
+    as the Python vehicle does in the same run, on the same path within 0.05 m up to the docking
+    step and within 0.05 m of it at the end."""
     sys.path.insert(0, str(Path(__file__).parents[1] / "examples" / "firmware"))
     from shim import build_firmware
 
@@ -571,9 +581,18 @@ def test_firmware_loop_drives_a_vehicle_of_the_runtime(setup, auth) -> None:
     assert parked == [StateFlag.PARKED, StateFlag.PARKED]
     # the same path up to the corner switches: the Python plant switches at the exact kδ
     # inside a tick (δ = 0.1309 s, tick 0.02 s), the firmware at its next tick (measured
-    # largest gap 0.029 m)
+    # largest gap 0.029 m); in the docking step (bang-bang into the 0.02 m ball) those few ms
+    # choose another lattice point, so there only the end is compared (docs/runtime.md)
     gap = np.hypot(*(fw.poses[:, :2] - py.poses[:, :2]).T)
-    assert gap.max() < 0.05
+    late = StateFlag.DOCKING | StateFlag.CARRIED | StateFlag.PARKED
+    docking = [
+        next(i for i, tk in enumerate(node.ticks) if tk.flags & late) for node in (py_node, fw_node)
+    ]
+    assert 100 < min(docking) < gap.size - 100  # the formation phase, then the docking step
+    assert gap[: min(docking)].max() < 0.05
+    assert gap[-1] < 0.05
+    before, end = gap[: min(docking)].max(), gap[-1]
+    print(f"firmware vs Python: {before:.4f} m to the docking step, {end:.4f} m at the end")
 
 
 def test_firmware_vehicle_in_a_distributed_run(setup, tmp_path: Path) -> None:

@@ -165,6 +165,37 @@ def test_filter_bounds_epoch_seq_and_sample_time() -> None:
     assert FilterSettings().max_periods(0.25) == 8  # ceil((1.0 + 0.3) / 0.25) + 2 = 6 + 2
 
 
+def test_gate_does_not_record_an_implausible_authentic_message(keydir: Path) -> None:
+    """A key holder's one packet with epoch or seq 2**64 - 1 (a clock jump, a stray packet)
+    is rejected by the receive gate before it becomes the sender's newest (epoch, seq): the
+    genuine messages after it are queued, not rejected as replays (they would be for good)."""
+    coord, v1 = ring(keydir, "coordinator"), ring(keydir, "v1")
+    clock = [1.7e9]
+    gate = Gate("params", v1, clock=lambda: clock[0])
+    epoch = int(clock[0] * 1000) - 5000  # started 5 s ago
+
+    def offer(e: int, seq: int) -> object:
+        got = gate(PARAMS_KEY, coord.seal(encode(params(e, seq, clock[0])), ["v1", "v2"]))
+        return got if isinstance(got, str) else "queued"
+
+    assert offer(epoch, 10) == "queued"
+    assert offer(2**64 - 1, 2**64 - 1) == "epoch-future"
+    assert offer(epoch, 2**64 - 1) == "seq-jump"
+    assert offer(epoch + 1, 10**9) == "seq-jump"  # a new epoch: 1e9 messages in 5 s
+    clock[0] += 0.13
+    assert offer(epoch, 11) == "queued"
+    assert offer(epoch, 11) == "replay"
+    clock[0] += 1.0  # 2,000 per second plus 1,000: seq 11 + 3,000 is the most after 1 s
+    assert offer(epoch, 11 + 3001) == "seq-jump"
+    assert offer(epoch, 11 + 3000) == "queued"
+    # a parent's state gate (a vehicle key holder) likewise
+    sgate = Gate("state", coord, {"v1": 0}, clock=lambda: clock[0])
+    frame = encode(StateMessage(2**64 - 1, 0, clock[0], 0, (0.0, 0.0, 0.0), clock[0]))
+    assert sgate(state_key("v1"), v1.seal(frame, ["coordinator"])) == "epoch-future"
+    frame = encode(StateMessage(epoch, 0, clock[0], 0, (0.0, 0.0, 0.0), clock[0]))
+    assert not isinstance(sgate(state_key("v1"), v1.seal(frame, ["coordinator"])), str)
+
+
 def test_sample_time_attack_does_bounded_work(laws: ModeLaws) -> None:
     """sample_time = now − 1e7 hung the vehicles; now it is rejected and propagation bounded."""
     sc = one()

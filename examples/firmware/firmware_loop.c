@@ -54,7 +54,7 @@ int main(void)
             fmpc_params m;
             fmpc_vstate v;
             if (pl > 0) { /* an earlier message of this tick: gate and filter now */
-                if (fmpc_gate(&state, 0, params, pl, &m, &v) == 0) fmpc_offer(&state, &m, in.now);
+                if (fmpc_gate(&state, 0, params, pl, in.now, &m, &v) == 0) fmpc_offer(&state, &m, in.now);
                 else state.bad_messages += 1;
             }
             if (!rd_msg(params, &pl)) return 3;
@@ -64,7 +64,7 @@ int main(void)
             fmpc_params m;
             fmpc_vstate v;
             if (sl > 0) {
-                if (fmpc_gate(&state, 1, parent, sl, &m, &v) != 0) state.bad_messages += 1;
+                if (fmpc_gate(&state, 1, parent, sl, in.now, &m, &v) != 0) state.bad_messages += 1;
                 else if (!state.has_parent || v.time > state.parent.time) {
                     state.parent = v;
                     state.has_parent = 1;

@@ -125,6 +125,11 @@ def channel_cases(
     add(0, coord.seal(params(10, target=me_idx - 1), everyone), "genuine, newer (docking)")
     add(0, coord.seal(params(2, epoch=8), everyone), "new epoch")
     add(0, coord.seal(params(1, epoch=7), everyone), "older epoch: replay")
+    # one implausible authentic message is rejected and not recorded: later genuine ones pass
+    add(0, coord.seal(params(4, epoch=10**12), everyone), "epoch from the future")
+    add(0, coord.seal(params(3, epoch=8), everyone), "genuine after a future epoch")
+    add(0, coord.seal(params(2**63, epoch=8), everyone), "sequence jump")
+    add(0, coord.seal(params(4, epoch=8), everyone), "genuine after a sequence jump")
     st = rings[parent].seal(state(11, parent_column), [COORDINATOR, me])
     add(1, st, "parent genuine")
     for i, bad in enumerate(_flips(st)):
@@ -136,6 +141,10 @@ def channel_cases(
     add(1, rings[parent].seal(state(14, parent_column + 1), [me]), "wrong vehicle column")
     add(1, rings[parent].seal(params(15), [me]), "parameters on the state key")
     add(1, rings[parent].seal(state(16, parent_column), [me]), "parent genuine, newer")
+    add(1, rings[parent].seal(state(17, parent_column, epoch=2**64 - 1), [me]),
+        "parent epoch from the future")  # fmt: skip
+    add(1, rings[parent].seal(state(5000, parent_column), [me]), "parent sequence jump")
+    add(1, rings[parent].seal(state(18, parent_column), [me]), "parent genuine after both")
     return cases, labels
 
 
@@ -144,7 +153,14 @@ def python_verdicts(
 ) -> list[Any]:
     """The real gates of a vehicle (runtime.gate.Gate) on the same sequence: the reason, or the
     decoded message as the harness prints it."""
-    gates = (Gate("params", ring), Gate("state", ring, {parent: parent_column}))
+
+    def now() -> float:
+        return rec.GATE_NOW
+
+    gates = (
+        Gate("params", ring, clock=now),
+        Gate("state", ring, {parent: parent_column}, clock=now),
+    )
     keys = (PARAMS_KEY, state_key(parent))
     out: list[Any] = []
     for ch, data in cases:

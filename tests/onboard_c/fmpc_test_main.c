@@ -142,16 +142,17 @@ int main(int argc, char **argv)
             k.coordinator_key = lc ? kc : 0; k.coordinator_key_len = lc;
             k.parent_key = lp ? kp : 0; k.parent_key_len = lp;
             fmpc_init(&state, keyed ? &k : 0);
-        } else if (kind == 'G') { /* u8 channel, message -> code, then as 'D' */
+        } else if (kind == 'G') { /* u8 channel, f64 now, message -> code, then as 'D' */
             unsigned char ch;
+            double now;
             unsigned short len;
             fmpc_params p;
             fmpc_vstate v;
             int ret;
             memset(&p, 0, sizeof p);
             memset(&v, 0, sizeof v);
-            if (!rd(&ch, 1) || !msg(pbuf, &len)) return 4;
-            ret = fmpc_gate(&state, ch, pbuf, len, &p, &v);
+            if (!rd(&ch, 1) || !rd(&now, 8) || !msg(pbuf, &len)) return 4;
+            ret = fmpc_gate(&state, ch, pbuf, len, now, &p, &v);
             wr(&ret, 4);
             if (ret == 0 && ch == 0) {
                 wr(&p.epoch, 8); wr(&p.seq, 8); wr(&p.send_time, 8); wr(&p.sample_time, 8);
@@ -183,16 +184,17 @@ int main(int argc, char **argv)
             if (!msg(sbuf, &kl) || !msg(pbuf, &ml)) return 4;
             fmpc_hmac_sha256(sbuf, kl, pbuf, ml, out);
             wr(out, 32);
-        } else if (kind == 'V') { /* u8 channel, message: fmpc_gate timed -> code, ticks */
+        } else if (kind == 'V') { /* u8 channel, f64 now, message: fmpc_gate timed -> code, ticks */
             unsigned char ch;
+            double now;
             unsigned short len;
             fmpc_params p;
             fmpc_vstate v;
             unsigned long t0, t1, ticks;
             int ret;
-            if (!rd(&ch, 1) || !msg(pbuf, &len)) return 4;
+            if (!rd(&ch, 1) || !rd(&now, 8) || !msg(pbuf, &len)) return 4;
             t0 = tick_now();
-            ret = fmpc_gate(&state, ch, pbuf, len, &p, &v);
+            ret = fmpc_gate(&state, ch, pbuf, len, now, &p, &v);
             t1 = tick_now();
             ticks = tick_diff(t0, t1);
             wr(&ret, 4);

@@ -31,8 +31,11 @@ C_FIELDS = {
 GATE_REASONS = {
     -16: "oversize", -17: "unauthenticated", -18: "bad-trailer", -19: "unknown-sender",
     -20: "wrong-sender", -21: "no-tag", -22: "bad-mac", -23: "wrong-vehicle", -24: "replay",
-    -25: "wrong-key",
+    -25: "wrong-key", -26: "epoch-future", -27: "seq-jump",
 }  # fmt: skip
+
+GATE_NOW = 1.5
+"""The receive time (s) of the gate records: the auth cases' messages are sent at 1.5 s."""
 
 
 def _msg(data: bytes | None) -> bytes:
@@ -71,9 +74,10 @@ def keys_record(
     )
 
 
-def gate_record(channel: int, data: bytes, timed: bool = False) -> bytes:
-    """'G': fmpc_gate on channel 0 (parameters) or 1 (the parent's state); 'V': timed."""
-    return (b"V" if timed else b"G") + struct.pack("<B", channel) + _msg(data)
+def gate_record(channel: int, data: bytes, timed: bool = False, now: float = GATE_NOW) -> bytes:
+    """'G': fmpc_gate on channel 0 (parameters) or 1 (the parent's state) received at ``now``;
+    'V': timed."""
+    return (b"V" if timed else b"G") + struct.pack("<Bd", channel, now) + _msg(data)
 
 
 def hash_record(data: bytes) -> bytes:

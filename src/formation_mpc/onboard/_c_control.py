@@ -50,6 +50,8 @@ typedef unsigned long long fmpc_u64;
 #define FMPC_E_WRONG_VEHICLE (-23)   /* wrong-vehicle */
 #define FMPC_E_REPLAY (-24)          /* replay */
 #define FMPC_E_WRONG_KEY (-25)       /* wrong-key (no such channel) */
+#define FMPC_E_EPOCH_FUTURE (-26)    /* epoch-future (an authentic message's epoch) */
+#define FMPC_E_SEQ_JUMP (-27)        /* seq-jump (an authentic message's sequence number) */
 #define FMPC_TAG_SIZE 16
 
 /* parameter filter reasons (ParameterFilter.offer) */
@@ -117,6 +119,7 @@ typedef struct {
     int keyed, has_key[2], gate_has[2];
     unsigned long n_identities, me, sender[2], pre[2][16];
     fmpc_u64 gate_epoch[2], gate_seq[2];
+    double gate_time[2];
     int last_gate[2];
     /* parameter filter */
     int has_last, has_broadcast, has_own;
@@ -142,7 +145,7 @@ typedef struct {
 void fmpc_init(fmpc_state *s, const fmpc_keys *keys);
 /* runtime.gate.Gate for channel 0 (formation/params) or 1 (the parent's state): 0, or the
  * reason (FMPC_E_*), then p / v hold the decoded message */
-int fmpc_gate(fmpc_state *s, int channel, const unsigned char *b, unsigned long n,
+int fmpc_gate(fmpc_state *s, int channel, const unsigned char *b, unsigned long n, double now,
               fmpc_params *p, fmpc_vstate *v);
 void fmpc_sha256_init(fmpc_sha256_ctx *c);
 void fmpc_sha256_update(fmpc_sha256_ctx *c, const unsigned char *m, unsigned long n);

@@ -207,15 +207,17 @@ static int fm_open(const fmpc_state *s, int ch, const unsigned char *b, unsigned
     return FMPC_E_NO_TAG;
 }
 
-/* Gate.__call__ for channel 0 (formation/params) or 1 (the parent's state): 0 and the decoded
-   message, or the reason (FMPC_E_*); with keys, the (epoch, seq) of an accepted message must be
-   newer than the sender's last (replay) */
-int fmpc_gate(fmpc_state *s, int channel, const unsigned char *b, unsigned long n,
+/* Gate.__call__ for channel 0 (formation/params) or 1 (the parent's state) received at `now`
+   (s since the Unix epoch): 0 and the decoded message, or the reason (FMPC_E_*); with keys, the
+   (epoch, seq) of an accepted message must be newer than the sender's last (replay) and
+   plausible at `now` (filter.epoch_from_future, filter.seq_jumps), else it is not recorded */
+int fmpc_gate(fmpc_state *s, int channel, const unsigned char *b, unsigned long n, double now,
               fmpc_params *p, fmpc_vstate *v)
 {
     unsigned long frame = channel == 0 ? (unsigned long)FMPC_PARAM_SIZE
                                        : (unsigned long)FMPC_STATE_SIZE;
     fmpc_u64 epoch, seq;
+    double ahead, since;
     int r;
     if (channel != 0 && (channel != 1 || PARENT < 0)) return FMPC_E_WRONG_KEY;
     if (n > 4096UL) return FMPC_E_OVERSIZE;
@@ -233,9 +235,20 @@ int fmpc_gate(fmpc_state *s, int channel, const unsigned char *b, unsigned long 
         if (s->gate_has[channel] && (epoch < s->gate_epoch[channel]
             || (epoch == s->gate_epoch[channel] && seq <= s->gate_seq[channel])))
             return FMPC_E_REPLAY;
+        if ((double)epoch > 1000.0 * (now + MAX_AGE)) return FMPC_E_EPOCH_FUTURE;
+        if (s->gate_has[channel] && epoch == s->gate_epoch[channel]) {
+            ahead = (double)(seq - s->gate_seq[channel]);
+            since = now - s->gate_time[channel];
+        } else {
+            ahead = (double)seq;
+            since = now - 1e-3 * (double)epoch;
+        }
+        if (ahead > GATE_SEQ_SLACK + GATE_SEQ_RATE * (since > 0.0 ? since : 0.0))
+            return FMPC_E_SEQ_JUMP;
         s->gate_has[channel] = 1;
         s->gate_epoch[channel] = epoch;
         s->gate_seq[channel] = seq;
+        s->gate_time[channel] = now;
     }
     return 0;
 }

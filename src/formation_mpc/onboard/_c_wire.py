@@ -306,12 +306,12 @@ int fmpc_step(fmpc_state *s, const fmpc_inputs *in, double wheels[2])
     if (s->has_plan && now > s->plan.send_time + HOLD_TIME) fm_stand_still(s);
     /* _read */
     if (in->params != 0) {
-        s->last_gate[0] = fmpc_gate(s, 0, in->params, in->params_len, &msg, &st);
+        s->last_gate[0] = fmpc_gate(s, 0, in->params, in->params_len, now, &msg, &st);
         if (s->last_gate[0] != 0) s->bad_messages += 1;
         else fmpc_offer(s, &msg, now);
     }
     if (PARENT >= 0 && in->parent != 0) {
-        s->last_gate[1] = fmpc_gate(s, 1, in->parent, in->parent_len, &msg, &st);
+        s->last_gate[1] = fmpc_gate(s, 1, in->parent, in->parent_len, now, &msg, &st);
         if (s->last_gate[1] != 0) s->bad_messages += 1;
         /* onboard.filter.judge_state: not ahead of the clock, not too old, newer than the last */
         else if (!(st.time > now + MAX_AGE) && !(now - st.time > STATE_TIMEOUT)

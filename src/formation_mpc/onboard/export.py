@@ -293,7 +293,12 @@ def generate_onboard_c(
         "EXTRA_JUDGE": "",
         "SEQ_JUDGE": "",
     }
-    extra = ""
+    rate = getattr(filter_settings, "max_seq_rate", 1e300)  # the receive gate's bound
+    slack = getattr(filter_settings, "seq_slack", 1e300)  # (filter.seq_jumps)
+    extra = (
+        f"static const double GATE_SEQ_RATE = {_d(rate)};\n"
+        f"static const double GATE_SEQ_SLACK = {_d(slack)};\n"
+    )
     if hasattr(filter_settings, "max_sample_lag"):
         values["EXTRA_JUDGE"] = _c_wire.EXTRA_JUDGE
         extra += f"static const double MAX_SAMPLE_LAG = {_d(filter_settings.max_sample_lag)};\n"

@@ -119,18 +119,11 @@ class ParameterFilter:
         lag = message.send_time - message.sample_time
         if lag > self.settings.max_sample_lag or lag < -self.settings.max_age:
             return "sample-time"
-        if message.epoch > 1000.0 * (now + self.settings.max_age):
+        if epoch_from_future(message.epoch, now, self.settings.max_age):
             return "epoch-future"
         if self._last is not None and (message.epoch, message.seq) <= self._last:
             return "not-newer"
-        # the seq may not run ahead of what can have been sent since the last accepted one (same
-        # epoch) or since the epoch's start (a new epoch)
-        s = self.settings
-        if self._last is not None and message.epoch == self._last[0]:
-            ahead, since = message.seq - self._last[1], now - self._last_time
-        else:
-            ahead, since = message.seq, now - 1e-3 * message.epoch
-        if ahead > s.seq_slack + s.max_seq_rate * max(since, 0.0):
+        if seq_jumps(message.epoch, message.seq, self._last, self._last_time, now, self.settings):
             return "seq-jump"
         return "accepted"
 
@@ -146,6 +139,31 @@ class ParameterFilter:
         if age > self.settings.hold_time:
             return FilterOutput(None, True, age, "hold-expired")
         return FilterOutput(msg, False, age, "ok")
+
+
+def epoch_from_future(epoch: int, now: float, max_age: float) -> bool:
+    """Whether an epoch (its sender's start, ms since the Unix epoch) lies more than ``max_age``
+    ahead of the local clock ``now`` (s): no genuine sender can have started then."""
+    return epoch > 1000.0 * (now + max_age)
+
+
+def seq_jumps(
+    epoch: int,
+    seq: int,
+    last: tuple[int, int] | None,
+    last_time: float,
+    now: float,
+    settings: FilterSettings,
+) -> bool:
+    """Whether ``seq`` runs ahead of what its sender can have sent: ``max_seq_rate`` per second
+    plus ``seq_slack`` since the last accepted ``(epoch, seq)`` (received at ``last_time``) of the
+    same epoch, or since the epoch's start for a new epoch. The caller has checked that
+    ``(epoch, seq)`` is newer than ``last``."""
+    if last is not None and epoch == last[0]:
+        ahead, since = seq - last[1], now - last_time
+    else:
+        ahead, since = seq, now - 1e-3 * epoch
+    return bool(ahead > settings.seq_slack + settings.max_seq_rate * max(since, 0.0))
 
 
 def judge_state(time: float, last_time: float, now: float, max_age: float, timeout: float) -> str:

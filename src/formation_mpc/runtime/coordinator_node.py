@@ -103,7 +103,13 @@ class Coordinator:
         self.states = bus.subscribe(
             STATE_KEYS,
             capacity=64,
-            gate=Gate("state", keys, {v: i for i, v in enumerate(ids)}),
+            gate=Gate(
+                "state",
+                keys,
+                {v: i for i, v in enumerate(ids)},
+                bounds=self.settings.filter,
+                clock=clock,
+            ),
             loss=self.settings.loss_in,
         )
         self.vehicle_epoch: list[int | None] = [None] * m  # a new one: the vehicle restarted

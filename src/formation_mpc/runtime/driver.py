@@ -69,7 +69,7 @@ class RemotePlant:
     ) -> None:
         self.bus, self.vehicle_id, self.index = bus, vehicle_id, index
         self.settings, self.keys, self.clock = settings, keys, clock
-        gate = Gate("pose", keys, {PLANT: index})
+        gate = Gate("pose", keys, {PLANT: index}, bounds=settings.filter, clock=clock)
         self.inbox = bus.subscribe(pose_key(vehicle_id), gate=gate, loss=settings.loss_in)
         self.key = schedule_key(vehicle_id)
         self.meas: tuple[float, FloatArray] | None = None  # (time, measured pose)

@@ -8,17 +8,26 @@ first: size; the sender the key expression allows (``formation/params``: the coo
 ``formation/plant/<id>/pose``: the plant only); the message's own HMAC tag for this receiver
 (with keys); the frame's CRC and fields; a state, schedule or pose message's vehicle column
 against the key; with keys, a newer ``(epoch, seq)`` than the sender's last queued one (a
-replayed authentic message would otherwise fill that sender's queue). Freshness and bounds are
-judged later, in the loop, by the filters. (Zenoh delivers one publisher's messages in order.)
+replayed authentic message would otherwise fill that sender's queue) that is also plausible on
+the local clock — an epoch not from the future, a sequence number not ahead of what the sender
+can have sent (:func:`~formation_mpc.onboard.filter.epoch_from_future`,
+:func:`~formation_mpc.onboard.filter.seq_jumps`, the parameter filter's bounds) — so that one
+implausible authentic message (a sender's clock jump, a key holder's stray packet) cannot become
+the newest and shut out every later genuine one; it is rejected and not recorded. Freshness and
+bounds are judged again later, in the loop, by the filters. (Zenoh delivers one publisher's
+messages in order.)
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+import time
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from formation_mpc.errors import InputError
 from formation_mpc.onboard.auth import AuthError, KeyRing
+from formation_mpc.onboard.filter import FilterSettings, epoch_from_future, seq_jumps
 from formation_mpc.onboard.messages import (
     PARAMETER_SIZE,
     STATE_SIZE,
@@ -68,10 +77,19 @@ class Gate:
     plant). ``keys``: this process's :class:`~formation_mpc.onboard.auth.KeyRing` (``None``: no
     authentication, loopback only). ``columns``: sender id → column, to bind a message's
     ``vehicle`` field to the key it came on (a pose gate: ``{"plant": own column}``).
+    ``bounds``: the epoch and sequence bounds (``max_age``, ``max_seq_rate``, ``seq_slack``;
+    default :class:`~formation_mpc.onboard.filter.FilterSettings`), judged on ``clock`` (the
+    process's wall clock, seconds since the Unix epoch).
     """
 
     def __init__(
-        self, kind: str, keys: KeyRing | None = None, columns: Mapping[str, int] | None = None
+        self,
+        kind: str,
+        keys: KeyRing | None = None,
+        columns: Mapping[str, int] | None = None,
+        *,
+        bounds: FilterSettings | None = None,
+        clock: Callable[[], float] = time.time,
     ) -> None:
         if kind not in KINDS:
             raise InputError("kind", f"must be one of {sorted(KINDS)}, got {kind!r}")
@@ -79,7 +97,10 @@ class Gate:
         self.keys = keys
         self.columns = dict(columns or {})
         self.frame_size, self._decode = KINDS[kind]
+        self.bounds = bounds or FilterSettings()
+        self.clock = clock
         self._newest: dict[str, tuple[int, int]] = {}
+        self._newest_time: dict[str, float] = {}
 
     def __call__(self, key: str, payload: bytes) -> tuple[str, Any] | str:
         """``(sender, decoded message)`` or the reason of the rejection."""
@@ -106,5 +127,12 @@ class Gate:
             newest = self._newest.get(sender)
             if newest is not None and key_ <= newest:
                 return "replay"
+            now = self.clock()
+            if epoch_from_future(msg.epoch, now, self.bounds.max_age):
+                return "epoch-future"
+            since = self._newest_time.get(sender, -math.inf)
+            if seq_jumps(msg.epoch, msg.seq, newest, since, now, self.bounds):
+                return "seq-jump"
             self._newest[sender] = key_
+            self._newest_time[sender] = now
         return sender, msg

@@ -114,7 +114,9 @@ class PlantNode:
         self.epoch = new_epoch() if epoch is None else int(epoch)
         columns = {vid: i for i, vid in enumerate(self.ids)}
         self.inbox = bus.subscribe(
-            SCHEDULE_KEYS, gate=Gate("schedule", keys, columns), loss=rs.loss_in
+            SCHEDULE_KEYS,
+            gate=Gate("schedule", keys, columns, bounds=rs.filter, clock=clock),
+            loss=rs.loss_in,
         )
         bus.declare_alive("plant", "0")
         self.schedules: list[ScheduleMessage | None] = [None] * m

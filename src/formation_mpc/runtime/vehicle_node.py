@@ -106,7 +106,8 @@ class VehicleNode:
         self.pose[2] = _rewrap(self.pose[2], self.gh)
         self.filter = ParameterFilter(self.settings.filter, vehicle=self.index)
         rs = self.settings
-        self.params = bus.subscribe(PARAMS_KEY, gate=Gate("params", keys), loss=rs.loss_in)
+        gate = Gate("params", keys, bounds=rs.filter, clock=clock)
+        self.params = bus.subscribe(PARAMS_KEY, gate=gate, loss=rs.loss_in)
         # on overflow only the newest of a target counts (the filter keeps the newest broadcast
         # and the newest own docking message): an older one is superseded, not lost
         self._param_superseded: dict[int, list[int]] = {}  # epoch -> lo, hi, count
@@ -114,7 +115,13 @@ class VehicleNode:
         self.parent_inbox = (
             bus.subscribe(
                 state_key(config.parent_id),
-                gate=Gate("state", keys, {config.parent_id: config.parent}),
+                gate=Gate(
+                    "state",
+                    keys,
+                    {config.parent_id: config.parent},
+                    bounds=rs.filter,
+                    clock=clock,
+                ),
                 loss=rs.loss_in,
             )
             if config.parent_id is not None
