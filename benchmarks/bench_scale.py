@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import platform
 import statistics
 import sys
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from formation_mpc.trajectory.enumeration import warm_up
 
+    load0 = os.getloadavg()[0]
     compile_s = warm_up()  # numba import and kernel load: first call only, not the loop
     print(f"trajectory kernels ready in {compile_s:.2f} s (first call only)")
     rows = []
@@ -147,7 +149,8 @@ def main(argv: list[str] | None = None) -> None:
         f"{' '.join(map(str, args.sizes))} --duration {args.duration:g} --repeat {args.repeat}`  ",
         f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}, Python "
         f"{sys.version.split()[0]}, numpy {np.__version__}; 2 cores shared with other jobs "
-        "(best of the repeats is reported).",
+        f"(best of the repeats is reported; load {load0:.1f} before, {os.getloadavg()[0]:.1f} "
+        f"after; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
         "",
         f"{args.duration:g} s of simulated time; tree of fan-out 3; wheel noise 0.05, "
         "measurement noise 0.002; no obstacles, no docking phase (see the script's docstring).",

@@ -1,10 +1,10 @@
 """Issue 2's convergence grid: x, y ∈ {−2, −1.5, …, 2} × 8 headings (648 starts), α = 0.5, 0.7, 1.
 
 All 648 starts, the pure sideways ones included, nominally and with wheel noise std 0.05, at the
-default settings (the compiled core, Nc = 5): every start converges within 10 s, and with noise
+default settings (the compiled core, Nc = 6): every start converges within 10 s, and with noise
 within twice the nominal worst time of the same α (issue 11). Measured (``python
-benchmarks/bench_horizon.py --grid``, BENCHMARKS.md): worst 6.56 / 6.87 s (nominal / noise) at
-α = 0.5, 5.18 / 5.54 s at α = 0.7, 3.75 / 3.97 s at α = 1.
+benchmarks/bench_grid.py``, BENCHMARKS.md): worst 6.91 / 7.13 s (nominal / noise) at α = 0.5,
+4.96 / 5.45 s at α = 0.7, 3.75 / 7.01 s at α = 1 (Nc = 5: 6.56 / 6.87, 5.18 / 5.54, 3.75 / 3.97).
 """
 
 from __future__ import annotations
