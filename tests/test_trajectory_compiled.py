@@ -213,14 +213,14 @@ def test_robust_enumeration_with_near_and_far_obstacles_is_the_python_min_max() 
     assert cmd.corner_index == seq
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(
     x=st.floats(-2.5, 2.5),
     y=st.floats(-2.5, 2.5),
     th=st.floats(-3.2, 3.2),
     spread=st.floats(0.0, 0.3),
     members=st.integers(0, 7),
-    nc=st.integers(1, 3),
+    nc=st.integers(1, 4),
     objective=st.sampled_from(["max", "mean"]),
     obstacles=st.booleans(),
     seed=st.integers(0, 2**16),
