@@ -453,18 +453,23 @@ def test_vehicles_driving_the_plant_stand_in_equal_the_in_vehicle_plant(
 # real processes: the plant killed
 
 
+def _plant_fleet(tmp_path: Path, duration: float) -> tuple[Scenario, FleetPlan, Path]:
+    """The default scenario's fleet with the plant stand-in; its coordinator's checkpoint."""
+    sc = default_scenario()
+    compile_mode_laws(sc.formation, sc.trajectory.alpha, None)
+    plan = FleetPlan(
+        vehicle_ids=tuple(sc.tree.ids), workdir=tmp_path / "work", duration=duration,
+        port=free_port(), wait=90.0, plant=True,
+    )  # fmt: skip
+    return sc, plan, plan.workdir / "coordinator.state.json"
+
+
 @pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
 def test_kill_9_of_the_plant_puts_every_vehicle_in_safe_mode(tmp_path: Path) -> None:
     """The plant stand-in killed mid-manoeuvre: every vehicle, without a fresh pose for
     ``pose_timeout`` (0.3 s, the hold), stands in safe mode and publishes no state (so the
     coordinator holds the fleet); no vehicle tick past that bound is active; counted."""
-    sc = default_scenario()
-    compile_mode_laws(sc.formation, sc.trajectory.alpha, None)
-    plan = FleetPlan(
-        vehicle_ids=tuple(sc.tree.ids), workdir=tmp_path / "work", duration=6.0,
-        port=free_port(), wait=90.0, plant=True,
-    )  # fmt: skip
-    state = plan.workdir / "coordinator.state.json"
+    sc, plan, state = _plant_fleet(tmp_path, 6.0)
     with Fleet(plan, env={"OPENBLAS_NUM_THREADS": "1"}) as fleet:
         fleet.start_all()
         assert wait_for(state.exists, 120.0, poll=0.05)
@@ -487,6 +492,57 @@ def test_kill_9_of_the_plant_puts_every_vehicle_in_safe_mode(tmp_path: Path) -> 
         assert safe[after].all(), vid  # and stood in safe mode
         assert rep["plant_link"]["lost_events"] == 1, vid
         assert np.any(~safe[times < last_pose]), vid  # it was driving before
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
+def test_kill_9_and_restart_of_the_plant_resumes_from_its_checkpoint(tmp_path: Path) -> None:
+    """The plant stand-in killed mid-manoeuvre and restarted 1 s later: it goes on from its
+    checkpoint (the true poses of its last tick, not the scenario's start), every vehicle stands
+    in safe mode while it is gone and drives again once its poses are back, and the fleet still
+    docks: every vehicle ends within its slot tolerance, nobody collides, every process exits
+    0 (the killed plant: SIGKILL)."""
+    sc, plan, state = _plant_fleet(tmp_path, 20.0)
+    checkpoint = plan.workdir / "plant.state.json"
+    with Fleet(plan, env={"OPENBLAS_NUM_THREADS": "1"}) as fleet:
+        fleet.start_all()
+        assert wait_for(state.exists, 120.0, poll=0.05)
+        time.sleep(1.0)  # mid-manoeuvre
+        fleet.kill9(PLANT_NAME)
+        saved = json.loads(checkpoint.read_text())
+        time.sleep(1.0)
+        fleet.start(PLANT_NAME)
+        rc = fleet.wait_coordinator(240.0)
+        time.sleep(0.3)
+        codes = fleet.stop()
+    assert rc == 0 and {codes[v] for v in (*sc.tree.ids, PLANT_NAME)} == {0}
+    reports = [json.loads(p.read_text()) for p in fleet.reports(PLANT_NAME)]
+    assert len(reports) == 1  # the killed plant wrote none
+    (plant,) = reports
+    start = np.asarray(sc.initial_poses, dtype=float)
+    moved = 0.0
+    for k, vid in enumerate(sc.tree.ids):
+        first = np.asarray(plant["poses"][vid][0], dtype=float)
+        np.testing.assert_array_equal(first, saved["poses"][vid])  # from the checkpoint
+        moved = max(moved, float(np.hypot(*(first[:2] - start[:2, k]))))
+        rep = json.loads(fleet.reports(vid)[0].read_text())
+        times = np.asarray(rep["times"])
+        safe = np.asarray(rep["safe_mode"], dtype=bool)
+        gone = (times > saved["time"] + 0.02 + RuntimeSettings().pose_timeout) & (
+            times < plant["times"][0] - 0.05
+        )
+        assert gone.sum() > 20 and safe[gone].all(), vid  # safe mode while it was gone
+        assert not safe[times > plant["times"][0] + 1.0].all(), vid  # driving again after
+    assert moved > 0.05  # the checkpoint is not the scenario's start: the fleet had moved
+    final = np.array([plant["poses"][v][-1][:2] for v in sc.tree.ids]).T
+    slots = np.asarray(sc.goal_slots(), dtype=float)[:2]
+    assert np.hypot(*(final - slots)).max() <= sc.slot_tolerance
+    poses = np.array([plant["poses"][v] for v in sc.tree.ids])  # (M, T, 3)
+    gaps = [
+        np.hypot(*(poses[i, :, :2] - poses[j, :, :2]).T).min()
+        for i in range(len(sc.tree.ids))
+        for j in range(i)
+    ]
+    assert min(gaps) > 2 * sc.vehicle_radius
 
 
 # ---------------------------------------------------------------------------------------------

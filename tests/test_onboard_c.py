@@ -124,8 +124,11 @@ def _random_inputs(s: dict[str, Any]) -> tuple[bytes, list[tuple[Any, ...]], lis
     for _ in range(N_RANDOM):
         a = rng.normal(size=8) * rng.choice([0.0, 0.3, 3.0])
         x = np.concatenate([rng.uniform(-2, 2, 2), rng.uniform(-3.8, 3.8, 1)])
-        if rng.random() < 0.2:
+        u = rng.random()
+        if u < 0.2:
             x *= 0.05  # near and inside Θ
+        elif u < 0.35:
+            x *= 0.015  # docking: inside the approach ball, near and inside the docking ball
         p, dock = int(rng.integers(0, maxp + 1)), bool(rng.random() < 0.3)
         ref = ctl.propagate(a.reshape(2, 4), x, p, docking=dock)
         data.append(rec.propagate_record(a, x, p, dock))
@@ -204,12 +207,16 @@ def test_double_module_equals_python(target: tg.Target, setup, cases) -> None:
     np.testing.assert_array_equal(g[:, [0, 4, 5]], e[:, [0, 4, 5]])  # status and corners
     libm = 0.0 if target is tg.HOST else 1e-12
     np.testing.assert_allclose(g[:, 1:4], e[:, 1:4], rtol=0, atol=libm)
-    # the entry stop of a state on the sphere of Θ can flip with libm's last bit (newlib: 1 of
-    # 5,000 measured); host glibc is bit-exact
+    # the entry stop of a state on the sphere of Θ (or of the docking ball) can flip with
+    # libm's last bit (newlib: 1-2 of 5,000 measured); host glibc is bit-exact
     flips = np.flatnonzero(g[:, 6] != e[:, 6])
-    assert flips.size <= (0 if target is tg.HOST else 2)
+    assert flips.size <= (0 if target is tg.HOST else 3)
     r2 = np.sum(e[flips, 1:4] ** 2, axis=1)
-    np.testing.assert_allclose(r2, setup["cfg"].controller.target_radius ** 2, rtol=1e-6)
+    ctl = setup["cfg"].controller
+    spheres = np.array([ctl.target_radius, ctl.dock_radius]) ** 2
+    np.testing.assert_allclose(
+        spheres[np.argmin(np.abs(r2[:, None] - spheres[None, :]), axis=1)], r2, rtol=1e-6
+    )
     g, e = parts["F"]
     np.testing.assert_array_equal(g[:, 0] != 0, e[:, 0] != 0)  # outside the law's domain
     np.testing.assert_allclose(g[:, 1:], e[:, 1:], rtol=0, atol=DOUBLE_LAW_BOUND)

@@ -195,7 +195,12 @@ class Scheme:
             )
         self.controller = VehicleController(
             ControllerConfig(
-                self.alpha, self.delta, self.radius, self.dock_alpha, self.dock_radius
+                self.alpha,
+                self.delta,
+                self.radius,
+                self.dock_alpha,
+                self.dock_radius,
+                self.options.dock_approach,
             ),
             laws,
             online=online_fallback(laws) if self.options.fallback == "online" else None,
