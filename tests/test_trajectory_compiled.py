@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from formation_mpc.trajectory.enumeration import warm_up
@@ -47,6 +47,8 @@ def test_warm_up_reports_a_time_and_the_kernels_then_run() -> None:
 
 
 @settings(max_examples=60, deadline=None)
+@example(x=0.0, y=1e-09, th=1.0, spread=0.0, members=0, nc=1, objective="max", obstacles=False,
+         seed=0)  # fmt: skip
 @given(
     x=st.floats(-2.5, 2.5),
     y=st.floats(-2.5, 2.5),
@@ -242,7 +244,13 @@ def test_robust_branch_and_bound_is_the_python_min_max(
     best, _seq = _py_robust(xs, st_, py_obs)
     assume(math.isfinite(best))  # some sequence keeps every member feasible
     cmd = TrajectoryMPC(st_).solve(x0, robust_states=extra)
-    assert cmd.robust_cost == pytest.approx(best, rel=1e-9)
+    # ties: the search (as the exhaustive kernel before it) takes a sequence within 1e-9 of the
+    # best, relative to 1 + |best|, as equal (the first in lexicographic order); below the
+    # brute force's minimum it cannot be (beyond rounding)
+    tie = 1e-9 * (1.0 + abs(best))
+    assert best - 1e-12 * (1.0 + abs(best)) <= cmd.robust_cost <= best + tie
     # the chosen corners (4 = rest once every member is in Θ, any corner in Python) score it
     chosen = tuple(0 if c == 4 else c for c in cmd.corner_index)
-    assert _py_objective(xs, chosen, st_, py_obs) == pytest.approx(best, rel=1e-9)
+    assert _py_objective(xs, chosen, st_, py_obs) == pytest.approx(
+        cmd.robust_cost, rel=0, abs=1e-10 * (1.0 + abs(best))
+    )
