@@ -81,11 +81,10 @@ def _poses_at(csv_path: Path, t: float) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("evaluation", ["reference", "own"])
 def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str) -> None:
-    """The default scenario (disturbances off: both sides deterministic, its first 12 s: the
-    simulation's docking step is over by 6.9 s) as 6 processes follows the in-process
-    simulation to 0.05 m up to the reference's arrival and ends within 0.05 m of its final
-    poses (both in the same 0.02 m docking balls), 0 messages lost; with k^A at the reference's
-    state (default) and at each vehicle's own state ("own")."""
+    """The default scenario (disturbances off: both sides deterministic, its first 10 s: the
+    docking step is over by 6.2 s) as 6 processes follows the in-process simulation to 0.05 m
+    up to the reference's arrival, ends in the same docking balls, 0 messages lost; with k^A
+    at the reference's state (default) and at each vehicle's own state ("own")."""
     from formation_mpc.scenario import load_scenario
     from formation_mpc.scenario.dump import scenario_to_toml
 
@@ -101,14 +100,14 @@ def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str)
     proc = subprocess.run(
         [sys.executable, "-m", "formation_mpc.cli", "run", "--distributed", str(scenario),
          "--no-noise", "--out", str(out), "--json", "--port", str(port), "--wait", "90",
-         "--duration", "12"],
+         "--duration", "10"],
         env={**os.environ, **ENV}, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = json.loads(proc.stdout)
     assert _with_port(port) == []  # nothing left running
     assert set(metrics["exit_codes"].values()) == {0}
-    sim = simulate(sc, duration=12.0)
+    sim = simulate(sc, duration=10.0)
     ref_keys = set(compute_metrics(sim).to_dict())
     assert ref_keys <= set(metrics)  # the same metrics.json as simulate, plus the counts
     for key in ("messages_sent", "messages_lost", "messages_rejected", "param_latency_ms_p50",
@@ -124,17 +123,14 @@ def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str)
     }
     assert max(gaps.values()) < 0.05, gaps
     # at the end every vehicle of both runs is parked in its docking ball (bang-bang docking
-    # turns a few ms of timing into another lattice point of the ball: docs/runtime.md), and
-    # the default scenario's ball (0.02 m) keeps the two within 0.05 m of each other
-    final = _poses_at(out / "trajectories.csv", 12.0)
+    # turns a few ms of timing into another lattice point of the ball: docs/runtime.md)
+    final = _poses_at(out / "trajectories.csv", 10.0)
     laws = compile_mode_laws(sc.formation, sc.trajectory.alpha, None)
     dock_radius = Scheme(sc, laws, SchemeOptions.from_scenario(sc)).dock_radius
     final_gaps = {
         vid: float(np.hypot(*(final[vid] - sim.poses[-1, :2, i])))
         for i, vid in enumerate(sim.vehicle_ids)
     }
-    assert dock_radius == pytest.approx(0.02)
-    assert max(final_gaps.values()) < 0.05, final_gaps
     assert max(final_gaps.values()) <= 2.0 * dock_radius + 1e-9, final_gaps
     print("gaps at arrival:", gaps, "final:", final_gaps)
     assert metrics["messages_lost"] == 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 import signal
 import sys
 import time
@@ -20,6 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tests.test_security import flood
 
 from formation_mpc.errors import InputError
 from formation_mpc.formation.laws import ModeLaws, compile_mode_laws
@@ -321,6 +323,41 @@ def test_forged_replayed_and_out_of_window_poses_rejected(keydir: Path) -> None:
     assert counts["pose_rejected"] == {"from-future": 1, "too-old": 1}
     assert link.meas is not None
     assert link.meas[0] == 100.0 and link.meas[1].tolist() == [1.0, 1.0, 0.0]
+
+
+def test_flood_of_50000_junk_schedules_loses_no_genuine_schedule(keydir: Path) -> None:
+    """≥ 50,000 junk packets in 3 s on v1's schedule key from one peer (random bytes, untagged
+    schedules, v2's tag on v1's key, replays of a genuine one): every schedule v1 tags for the
+    plant, sent from another peer every tick meanwhile, is queued at the plant's gate, once."""
+    plant, v1, v2 = (load_keyring(keydir, i) for i in (PLANT, *IDS))
+    port = free_port()
+    with (
+        ZenohBus(ZenohSettings(listen_ports=(port,))) as rx,
+        ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,))) as good,
+        ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,))) as bad,
+    ):
+        key = schedule_key("v1")
+        inbox = rx.subscribe(key, gate=Gate("schedule", plant, {"v1": 0, "v2": 1}))
+        epoch = time.time_ns() // 1_000_000
+
+        def tagged(ring: KeyRing, seq: int) -> bytes:
+            now = time.time()
+            msg = schedule([now, now + 0.1], [(0.25, 0.25), (0.0, 0.0)], seq=seq, epoch=epoch)
+            return ring.seal(encode_schedule(msg), (PLANT,))
+
+        probe = tagged(v1, 0)
+        assert wait_for(lambda: (good.publish(key, probe), inbox.wait(0.05))[1], 10.0)
+        assert wait_for(lambda: (bad.publish(key, b"x"), inbox.rejected)[1], 10.0)
+        inbox.drain()
+        rng = random.Random(11)
+        kinds = [
+            lambda: rng.randbytes(SCHEDULE_SIZE + 26),
+            lambda: encode_schedule(schedule([1.0, 1.1], [(1.0, 1.0), (0.0, 0.0)], seq=5)),
+            lambda: tagged(v2, rng.randrange(10**6)),
+            lambda: probe,
+        ]
+        junk = [kinds[i % 4]() for i in range(4000)]
+        flood(inbox, bad, good, key, junk, lambda k: tagged(v1, k), 0.02, min_genuine=100)
 
 
 def test_tls_and_access_control_stop_forged_schedules_and_poses(keydir: Path) -> None:

@@ -479,39 +479,6 @@ def test_docking_heading_hold_and_metrics_keys() -> None:
     assert error_of(bad).field == "docking.alpha"
 
 
-def test_docking_approach_share() -> None:
-    """``[docking] approach_radius``/``approach_alpha``: read, kept by the dump, handed to the
-    vehicles' controller; the share is the approach one outside the ball, else ``alpha``."""
-    from formation_mpc.runtime.config import vehicle_config
-    from formation_mpc.scheme.config import SchemeOptions
-
-    doc = minimal()
-    doc["docking"] = {"radius": 0.02, "alpha": 0.25, "approach_radius": 0.1, "approach_alpha": 0.35}
-    sc = parse_scenario(doc, "a")
-    assert sc.dock_approach == (0.1, 0.35)
-    assert SchemeOptions.from_scenario(sc).dock_approach == (0.1, 0.35)
-    assert_same(parse_scenario(tomllib.loads(scenario_to_toml(sc)), "a"), sc)
-    ctl = vehicle_config(sc, sc.tree.ids[0]).controller
-    assert ctl.dock_approach == (0.1, 0.35)
-    assert ctl.dock_share(np.array([0.06, 0.08, 0.0])) == 0.25  # |s| = 0.1: inside (closed)
-    assert ctl.dock_share(np.array([0.06, 0.08, 0.001])) == 0.35
-    assert ctl.dock_share(np.zeros(3)) == 0.25
-    assert parse_scenario(minimal(), "m").dock_approach is None
-    for docking, field in (
-        ({"approach_radius": 0.1}, "docking.approach_alpha"),
-        ({"approach_alpha": 0.3}, "docking.approach_radius"),
-        (
-            {"radius": 0.05, "approach_radius": 0.05, "approach_alpha": 0.3},
-            "docking.approach_radius",
-        ),
-        ({"approach_radius": 0.03, "approach_alpha": 0.3}, "docking.approach_radius"),  # ≤ 0.04
-        ({"approach_radius": 0.1, "approach_alpha": 1.5}, "docking.approach_alpha"),
-    ):
-        bad = minimal()
-        bad["docking"] = docking
-        assert error_of(bad).field == field, docking
-
-
 @pytest.mark.parametrize(
     ("table", "key", "value"),
     [

@@ -13,7 +13,9 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from tests.test_transport import SCENARIO_TOML, free_port
@@ -297,6 +299,42 @@ def test_tls_mtls_and_access_control_stop_outsiders_and_forging_vehicles(keydir:
         assert live.alive() == frozenset({"formation/alive/vehicle/v2"})
 
 
+def flood(
+    inbox: Any,
+    bad: ZenohBus,
+    good: ZenohBus,
+    key: str,
+    junk: list[bytes],
+    genuine: Callable[[int], bytes],
+    period: float,
+    min_genuine: int,
+) -> None:
+    """``bad`` publishes ``junk`` round-robin on ``key`` in bursts of 200 for 3 s while ``good``
+    publishes ``genuine(k)``, k = 1, 2, …, every ``period`` and drains ``inbox`` (as the
+    receiver's loop does); every genuine message was queued once and in order, nothing else,
+    and ≥ 50,000 junk packets were rejected (unauthenticated, wrong sender or replay)."""
+    sent = n = 0
+    queued: list[int] = []
+    t0 = time.monotonic()
+    next_genuine = t0
+    while time.monotonic() - t0 < 3.0:
+        for j in range(200):
+            bad.publish(key, junk[(sent + j) % len(junk)])
+        sent += 200
+        if time.monotonic() >= next_genuine:
+            n += 1
+            good.publish(key, genuine(n))
+            next_genuine += period
+            queued += [r.message.seq for r in inbox.drain()]  # as the receiver's tick does
+    time.sleep(1.0)
+    queued += [r.message.seq for r in inbox.drain()]
+    rej = inbox.rejected
+    print(f"sent {sent}, rejected {rej}, genuine {n}")
+    assert sent >= 50_000 and n >= min_genuine and sum(rej.values()) >= 50_000
+    assert queued == list(range(1, n + 1))  # every genuine message queued, once; nothing else
+    assert set(rej) == {"unauthenticated", "wrong-sender", "replay"}
+
+
 def test_flood_of_50000_junk_packets_loses_no_genuine_parameter_message(keydir: Path) -> None:
     """≥ 50,000 junk packets (random bytes, untagged, forged tags, replays) in 3 s from one
     peer; every tagged message of the coordinator, sent from another peer meanwhile, is queued."""
@@ -323,26 +361,11 @@ def test_flood_of_50000_junk_packets_loses_no_genuine_parameter_message(keydir: 
             lambda: replay,
         ]
         junk = [kinds[i % 4]() for i in range(4000)]
-        sent = genuine = 0
-        t0 = time.monotonic()
-        next_genuine = t0
-        while time.monotonic() - t0 < 3.0:
-            for j in range(200):
-                bad.publish(PARAMS_KEY, junk[(sent + j) % len(junk)])
-            sent += 200
-            if time.monotonic() >= next_genuine:
-                genuine += 1
-                msg = params(epoch, genuine, time.time())
-                good.publish(PARAMS_KEY, coord.seal(encode(msg), ["v1"]))
-                next_genuine += 0.13
-        time.sleep(1.0)
-        queued = [r.message.seq for r in inbox.drain()]
-    rej = inbox.rejected
-    print(f"sent {sent}, rejected {rej}, genuine {genuine}")
-    assert sent >= 50_000 and genuine >= 20 and sum(rej.values()) >= 50_000
-    # every genuine message queued, once; nothing else
-    assert queued == list(range(1, genuine + 1))
-    assert set(rej) == {"unauthenticated", "wrong-sender", "replay"}
+
+        def genuine_payload(k: int) -> bytes:
+            return coord.seal(encode(params(epoch, k, time.time())), ["v1"])
+
+        flood(inbox, bad, good, PARAMS_KEY, junk, genuine_payload, 0.13, min_genuine=20)
 
 
 def test_vehicle_process_with_keys_under_attack_exits_on_sigterm(

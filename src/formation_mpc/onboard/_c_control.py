@@ -184,15 +184,9 @@ static const fmpc_real SINC_HALF[10] = {${SINC_HALF}};
 static const fmpc_real PI_ = (fmpc_real)${PI};
 static const fmpc_real TWO_PI = (fmpc_real)${TWO_PI};
 static const fmpc_real WRAP_LIMIT = (fmpc_real)${WRAP_LIMIT};
-/* shares and balls: 0 the trajectory layer, 1 docking, 2 docking outside the approach ball */
-static const fmpc_real ALPHA[3] = {(fmpc_real)${ALPHA}, (fmpc_real)${DOCK_ALPHA},
-                                   (fmpc_real)${APPROACH_ALPHA}};
-static const fmpc_real IN_BOUND2[3] = {(fmpc_real)${IN_BOUND2}, (fmpc_real)${DOCK_IN_BOUND2},
-                                       (fmpc_real)${DOCK_IN_BOUND2}};
-static const fmpc_real RHO2[3] = {(fmpc_real)${RHO2}, (fmpc_real)${DOCK_RHO2},
-                                  (fmpc_real)${DOCK_RHO2}};
-static const int HAS_APPROACH = ${HAS_APPROACH};
-static const fmpc_real APPROACH_BOUND2 = (fmpc_real)${APPROACH_BOUND2};
+static const fmpc_real ALPHA[2] = {(fmpc_real)${ALPHA}, (fmpc_real)${DOCK_ALPHA}};
+static const fmpc_real IN_BOUND2[2] = {(fmpc_real)${IN_BOUND2}, (fmpc_real)${DOCK_IN_BOUND2}};
+static const fmpc_real RHO2[2] = {(fmpc_real)${RHO2}, (fmpc_real)${DOCK_RHO2}};
 static const fmpc_real DELTA = (fmpc_real)${DELTA};
 static const fmpc_real TWO_DELTA = (fmpc_real)${TWO_DELTA};
 static const fmpc_real ALIGN_TOL = (fmpc_real)${ALIGN_TOL};
@@ -307,17 +301,9 @@ static void fm_k_aux(const fmpc_real s[3], int dock, fmpc_real u[2])
     if (fm_in_target(s, dock)) { u[0] = FM_C(0.0); u[1] = FM_C(0.0); }
 }
 
-/* ControllerConfig.dock_share: outside the approach ball a docking follower's share is 2's */
-static int fm_ball(const fmpc_real x[3], int docking)
-{
-    if (!docking) return 0;
-    if (HAS_APPROACH && !(x[0] * x[0] + x[1] * x[1] + x[2] * x[2] <= APPROACH_BOUND2)) return 2;
-    return 1;
-}
-
 void fmpc_corner(const fmpc_real a[8], const fmpc_real x[3], int docking, fmpc_real u[2])
 {
-    int dock = fm_ball(x, docking), j;
+    int dock = docking ? 1 : 0, j;
     fmpc_real alpha = ALPHA[dock], aux[2];
     fm_k_aux(x, dock, aux);
     for (j = 0; j < 2; ++j) { /* sigma = k_aux / alpha + A [1; x] (20), (23) */

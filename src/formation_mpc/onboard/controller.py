@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_mpc.errors import InputError
-from formation_mpc.trajectory.feedback import apply_held, bang_bang, hysteresis_wrap, in_target
+from formation_mpc.trajectory.feedback import apply_held, bang_bang, hysteresis_wrap
 from formation_mpc.trajectory.terminal import corner_entry_time
 from formation_mpc.vehicle import WHEEL_LIMIT, arc_step, rotation, speeds_to_wheels, wrap_angle
 
@@ -56,50 +56,24 @@ class ModeLawTable(Protocol):
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """What every vehicle knows of the trajectory layer: ``α``, ``δ``, Θ and the docking ball.
-
-    ``dock_approach``: ``(R, α_a)`` or ``None``. A docking follower whose sampled state relative
-    to its goal slot lies outside the ball of radius ``R`` (m and rad, ``R > dock_radius``)
-    drives with the share ``α_a`` instead of ``dock_alpha`` (:meth:`dock_share`): fast from far,
-    fine near the slot (the lattice effect, DESIGN.md).
-    """
+    """What every vehicle knows of the trajectory layer: ``α``, ``δ``, Θ and the docking ball."""
 
     alpha: float
     delta: float
     target_radius: float
     dock_alpha: float
     dock_radius: float
-    dock_approach: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         for name in ("alpha", "delta", "target_radius", "dock_alpha", "dock_radius"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise InputError(name, f"must be a positive finite number, got {value!r}")
-        if self.dock_approach is not None:
-            pair = self.dock_approach
-            if not (isinstance(pair, tuple) and len(pair) == 2):
-                raise InputError("dock_approach", f"expected (radius, alpha), got {pair!r}")
-            for value in pair:
-                ok = isinstance(value, int | float) and not isinstance(value, bool)
-                if not (ok and math.isfinite(value) and value > 0):
-                    raise InputError("dock_approach", f"{value!r} is not a positive number")
-            if not pair[0] > self.dock_radius:
-                raise InputError("dock_approach", "its radius must exceed dock_radius")
 
     @property
     def share(self) -> float:
         """The formation layer's wheel share ``(1 − α)`` of the limit (§5.3)."""
         return (1.0 - self.alpha) * WHEEL_LIMIT
-
-    def dock_share(self, state: FloatArray) -> float:
-        """A docking follower's share at its sampled slot-relative state ``(3,)``: ``α_a``
-        outside the approach ball (``dock_approach``), else ``dock_alpha``."""
-        if self.dock_approach is None:
-            return float(self.dock_alpha)
-        radius, alpha = self.dock_approach
-        inside = bool(in_target(np.asarray(state, dtype=float).reshape(3, 1), radius)[0])
-        return float(self.dock_alpha if inside else alpha)
 
 
 @dataclass(frozen=True)
@@ -240,22 +214,12 @@ class VehicleController:
     ) -> FloatArray:
         """``k^A`` (19)-(24) at goal-frame states ``(3, n)``: corners ``(2, n)``.
 
-        ``docking``: a docking follower's own matrix, with the docking ball and the docking
-        share at each state (:meth:`ControllerConfig.dock_share`).
+        ``docking``: a docking follower's own matrix, with the docking share and ball.
         """
         c = self.config
-        s = np.asarray(states, dtype=float).reshape(3, -1)
-        if not docking:
-            u = bang_bang(matrix, s, alpha=c.alpha, target_radius=c.target_radius, delta=c.delta)
-            return np.asarray(u, dtype=float)
-        out = np.zeros((2, s.shape[1]))
-        for j in range(s.shape[1]):
-            alpha = c.dock_share(s[:, j])
-            col = bang_bang(
-                matrix, s[:, [j]], alpha=alpha, target_radius=c.dock_radius, delta=c.delta
-            )
-            out[:, j] = col[:, 0]
-        return out
+        alpha, radius = (c.dock_alpha, c.dock_radius) if docking else (c.alpha, c.target_radius)
+        u = bang_bang(matrix, states, alpha=alpha, target_radius=radius, delta=c.delta)
+        return np.asarray(u, dtype=float)
 
     def trajectory(
         self, matrix: FloatArray, states: FloatArray, *, docking: bool = False

@@ -264,11 +264,6 @@ def generate_onboard_c(
         "DOCK_IN_BOUND2": _d(bound2(c.dock_radius)),
         "RHO2": _d(rho2(c.target_radius)),
         "DOCK_RHO2": _d(rho2(c.dock_radius)),
-        "HAS_APPROACH": "0" if c.dock_approach is None else "1",
-        "APPROACH_ALPHA": _d(c.dock_alpha if c.dock_approach is None else c.dock_approach[1]),
-        "APPROACH_BOUND2": _d(
-            bound2(c.dock_radius if c.dock_approach is None else c.dock_approach[0])
-        ),
         "DELTA": _d(delta),
         "TWO_DELTA": _d(2.0 * delta),
         "ALIGN_TOL": _d(ALIGN_TOL),

@@ -60,7 +60,6 @@ def _config_dict(c: VehicleConfig) -> dict[str, Any]:
         "controller": {
             "alpha": ctl.alpha, "delta": ctl.delta, "target_radius": ctl.target_radius,
             "dock_alpha": ctl.dock_alpha, "dock_radius": ctl.dock_radius,
-            "dock_approach": None if ctl.dock_approach is None else list(ctl.dock_approach),
         },
         "h": c.h,
         "goal": c.goal.tolist(),
@@ -130,14 +129,6 @@ def _vector(d: Mapping[str, Any], key: str, where: str, n: int) -> np.ndarray:
     return a
 
 
-def _approach(d: Mapping[str, Any], where: str) -> tuple[float, float] | None:
-    """``dock_approach``: ``null`` or ``[radius, alpha]`` (absent in an older bundle: none)."""
-    if d.get("dock_approach") is None:
-        return None
-    radius, alpha = (float(v) for v in _vector(d, "dock_approach", where, 2))
-    return radius, alpha
-
-
 def _text(d: Mapping[str, Any], key: str, where: str, optional: bool = False) -> str | None:
     v = _get(d, key, where)
     if v is None and optional:
@@ -168,12 +159,8 @@ def _vehicle(d: Any) -> VehicleConfig:
         parent=_integer(d, "parent", w, -1),
         parent_id=_text(d, "parent_id", w, optional=True),
         controller=ControllerConfig(
-            _number(ctl, "alpha", cw),
-            _number(ctl, "delta", cw),
-            _number(ctl, "target_radius", cw),
-            _number(ctl, "dock_alpha", cw),
-            _number(ctl, "dock_radius", cw),
-            _approach(ctl, cw),
+            *(_number(ctl, k, cw) for k in ("alpha", "delta", "target_radius")),
+            *(_number(ctl, k, cw) for k in ("dock_alpha", "dock_radius")),
         ),
         h=_number(d, "h", w),
         goal=_vector(d, "goal", w, 3),

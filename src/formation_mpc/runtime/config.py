@@ -61,12 +61,7 @@ def vehicle_config(
         parent=parent,
         parent_id=tree.ids[parent] if parent >= 0 else None,
         controller=ControllerConfig(
-            float(ts.alpha),
-            float(ts.delta),
-            radius,
-            float(dock_alpha),
-            float(dock_radius),
-            opts.dock_approach,
+            float(ts.alpha), float(ts.delta), radius, float(dock_alpha), float(dock_radius)
         ),
         h=float(scenario.formation.h),
         goal=np.asarray(scenario.reference_goal, dtype=float).copy(),

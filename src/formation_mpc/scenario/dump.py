@@ -82,10 +82,6 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
             "enabled": scenario.docking,
             "radius": scenario.dock_radius,
             "alpha": scenario.dock_alpha,
-            "approach_radius": None
-            if scenario.dock_approach is None
-            else scenario.dock_approach[0],
-            "approach_alpha": None if scenario.dock_approach is None else scenario.dock_approach[1],
             "carry_subtree": scenario.dock_carry_subtree,
             "bounded": scenario.dock_box_margin is not None,
             "box_margin": 0.05 if scenario.dock_box_margin is None else scenario.dock_box_margin,

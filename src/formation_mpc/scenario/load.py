@@ -223,11 +223,6 @@ def parse_scenario(data: Mapping[str, Any], name: str) -> Scenario:
         docking=dock.enabled,
         dock_radius=dock.radius,
         dock_alpha=dock.alpha,
-        dock_approach=(
-            None
-            if dock.approach_radius is None or dock.approach_alpha is None
-            else (float(dock.approach_radius), float(dock.approach_alpha))
-        ),
         dock_carry_subtree=dock.carry_subtree,
         dock_box_margin=dock.box_margin if dock.bounded else None,
         transient_s=2.0 if met.transient_s is None else met.transient_s,
@@ -292,20 +287,6 @@ def _check_tables(doc: ScenarioFile) -> None:
             f"must be ≤ safety.slot_tolerance = {safety.slot_tolerance:g} (a docked vehicle "
             f"must be within the tolerance), got {dock.radius:g}",
         )
-    if (dock.approach_radius is None) != (dock.approach_alpha is None):
-        missing = "approach_alpha" if dock.approach_alpha is None else "approach_radius"
-        raise InputError(f"docking.{missing}", "approach_radius and approach_alpha go together")
-    if dock.approach_radius is not None:
-        ball = (
-            dock.radius
-            if dock.radius is not None
-            else min(traj.target_radius, 0.4 * safety.slot_tolerance)
-        )
-        if not dock.approach_radius > ball:
-            raise InputError(
-                "docking.approach_radius",
-                f"must exceed the docking ball ({ball:g}), got {dock.approach_radius:g}",
-            )
     for key, value in (("transient_s", met.transient_s), ("hold_s", met.hold_s)):
         if value is not None and value >= s.duration:
             raise InputError(

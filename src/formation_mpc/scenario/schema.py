@@ -160,8 +160,6 @@ class DockingTable(Table):
     enabled: bool = True
     radius: Length | None = None
     alpha: Share | None = None
-    approach_radius: Length | None = None
-    approach_alpha: Share | None = None
     carry_subtree: bool = True
     bounded: bool = False
     box_margin: Distance = 0.05

@@ -62,7 +62,6 @@ class Scenario:
     docking: bool = True  # the final docking step
     dock_radius: float | None = None  # docking ball [m, rad]; None → min(ρ, 0.4·slot_tolerance)
     dock_alpha: float | None = None  # docking follower's wheel share; None → trajectory.alpha / 2
-    dock_approach: tuple[float, float] | None = None  # (radius, share) beyond it; None: off
     dock_carry_subtree: bool = True  # a docking follower's subtree moves rigidly with it
     dock_box_margin: float | None = None  # bounded docking box margin [m]; None: unbounded
     transient_s: float = 2.0  # metrics: the initial transient excluded from *_after_transient
@@ -114,8 +113,6 @@ class SchemeOptions:
     dock_obstacle_range: float = 2.5  # m beyond the slot distance; farther vehicles are ignored
     dock_radius: float | None = None  # docking target ball; None → min(ρ, 0.4·slot_tolerance)
     dock_alpha: float | None = None  # wheel share of a docking follower; None → α / 2
-    # (radius, share): outside that ball around its slot a docking follower uses that share
-    dock_approach: tuple[float, float] | None = None
     carry_subtree: bool = True  # a docking follower's subtree applies its corners (moves rigidly)
     dock_box_margin: float | None = None  # m: docking stays in its start-goal box grown by this
 
@@ -134,7 +131,6 @@ class SchemeOptions:
             "docking": scenario.docking,
             "dock_radius": scenario.dock_radius,
             "dock_alpha": scenario.dock_alpha,
-            "dock_approach": scenario.dock_approach,
             "carry_subtree": scenario.dock_carry_subtree,
             "dock_box_margin": scenario.dock_box_margin,
         }

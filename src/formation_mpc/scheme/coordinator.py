@@ -195,12 +195,7 @@ class Scheme:
             )
         self.controller = VehicleController(
             ControllerConfig(
-                self.alpha,
-                self.delta,
-                self.radius,
-                self.dock_alpha,
-                self.dock_radius,
-                self.options.dock_approach,
+                self.alpha, self.delta, self.radius, self.dock_alpha, self.dock_radius
             ),
             laws,
             online=online_fallback(laws) if self.options.fallback == "online" else None,

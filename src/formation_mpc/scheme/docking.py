@@ -16,7 +16,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_mpc.onboard.modes import DockingStatus
-from formation_mpc.trajectory.feedback import to_goal_frame
 from formation_mpc.trajectory.mpc import TrajectoryMPC
 from formation_mpc.trajectory.settings import CircleObstacle
 
@@ -149,14 +148,12 @@ def docking_command(
             float(reference[0]), float(reference[1]), scheme.scenario.safety_distance
         )
         obstacles = (*obstacles, r)
-    # the share at the follower's sampled slot-relative state, as the vehicle evaluates it
-    rel = to_goal_frame(measured[:, k].reshape(3, 1), goal)[:, 0]
     settings = replace(
         scheme.trajectory_settings,
         obstacles=obstacles,
         box=None,
         target_radius=scheme.dock_radius,
-        alpha=scheme.controller.config.dock_share(rel),
+        alpha=scheme.dock_alpha,
     )
     margin = scheme.options.dock_box_margin
     if margin is not None:
