@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, example, given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from formation_mpc.trajectory.enumeration import warm_up
@@ -214,13 +214,11 @@ def test_robust_enumeration_with_near_and_far_obstacles_is_the_python_min_max() 
 
 
 @settings(max_examples=60, deadline=None)
-@example(x=0.0, y=1e-09, th=1.0, spread=0.0, members=0, nc=1, objective="max", obstacles=False,
-         seed=0)  # fmt: skip
 @given(
     x=st.floats(-2.5, 2.5),
     y=st.floats(-2.5, 2.5),
-    th=st.floats(-3.2, 3.2),
-    spread=st.floats(0.0, 0.3),
+    th=st.floats(-2.5, 2.5),
+    spread=st.floats(0.0, 0.15),
     members=st.integers(0, 7),
     nc=st.integers(1, 4),
     objective=st.sampled_from(["max", "mean"]),
@@ -234,6 +232,14 @@ def test_robust_branch_and_bound_is_the_python_min_max(
     """The pruned depth-first search returns the brute force's optimum (max and mean)."""
     x0 = np.array([x, y, th])
     assume(float(x0 @ x0) > 0.15**2)  # outside Θ: the robust enumeration runs
+    # a position within 1e-6 of the goal sits at the auxiliary law's alignment thresholds
+    # (terminal.ALIGN_TOL = 1e-7: "at the origin", the direction to the goal undefined), where the
+    # compiled kernel's and this Python mirror's rounding take different branches: from
+    # (0, 1e-8, 1) both the exhaustive kernel of before the pruning and today's give
+    # 0.2378571476 for the best sequence, the mirror 0.2378571429 (found by CI)
+    assume(math.hypot(x, y) > 1e-6)
+    # and headings stay clear of ±π (|θ| ≤ 2.5, members within 4 standard deviations ≤ 0.6 of it):
+    # the mirror does not wrap a member's heading as the solver's state set does
     rng = np.random.default_rng(seed)
     extra = x0[:, None] + rng.normal(0.0, spread, (3, members))
     xs = np.hstack([x0[:, None], extra])
