@@ -22,6 +22,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tests.test_security import flood
+from tests.test_transport import _two_vehicle_scenario
 
 from formation_mpc.errors import InputError
 from formation_mpc.formation.laws import ModeLaws, compile_mode_laws
@@ -403,20 +404,9 @@ def test_tls_and_access_control_stop_forged_schedules_and_poses(keydir: Path) ->
 # the closed loop in one process: the plant stand-in equals the in-vehicle plant
 
 
-def _two() -> Scenario:
-    doc = {
-        "reference": {"initial": [0.0, 0.6, 0.0]},
-        "vehicles": [
-            {"id": "lead", "parent": "reference", "offset": [0.0, 0.0]},
-            {"id": "f1", "parent": "lead", "offset": [-0.8, 0.0], "initial": [-0.85, 0.55, 0.05]},
-        ],
-    }
-    return parse_scenario(doc, "two")
-
-
 @pytest.fixture(scope="module")
 def two_laws(tmp_path_factory: pytest.TempPathFactory) -> ModeLaws:
-    sc = _two()
+    sc = _two_vehicle_scenario()
     return compile_mode_laws(sc.formation, sc.trajectory.alpha, tmp_path_factory.mktemp("laws"))
 
 
@@ -463,7 +453,7 @@ def test_vehicles_driving_the_plant_stand_in_equal_the_in_vehicle_plant(
     schedules) equals the in-vehicle plant's to 1e-9 m, through corners switching inside ticks,
     entry stops and the formation law; the schedules' switch times are what do it, with a
     schedule sent only when the plant's wheels would change (or its horizon half run out)."""
-    sc = _two()
+    sc = _two_vehicle_scenario()
     local = _closed_loop(sc, two_laws, False, 6.0)
     remote = _closed_loop(sc, two_laws, True, 6.0)
     plant = remote["plant"]

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from formation_mpc.onboard.auth import KeyRing
-from formation_mpc.onboard.messages import StateMessage, encode
 from formation_mpc.onboard.modes import StateFlag
 from formation_mpc.runtime.bus import PARAMS_KEY, state_key
 from formation_mpc.runtime.reports import VehicleTick
@@ -118,12 +117,7 @@ class FirmwareVehicle(VehicleNode):
         own = self._measure()
         flags, _, traj, form, stop = self.firmware.tick(now, own, params, parent)
         self.traj, self.form, self.traj_stop_at = traj, form, stop
-        state = StateMessage(
-            epoch=self.epoch, seq=self.seq, send_time=self.clock(), vehicle=self.index,
-            pose=tuple(own.tolist()), time=now, flags=flags,
-        )  # fmt: skip
-        self._send(encode(state))
-        self.seq += 1
+        self.publish_state(own, now, flags)
         traj_now = traj if now < stop - 1e-9 else np.zeros(2)
         tick = VehicleTick(
             now, self.pose.copy(), traj_now, form.copy(), bool(flags & StateFlag.SAFE_MODE),

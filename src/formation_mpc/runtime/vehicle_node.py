@@ -439,18 +439,22 @@ class VehicleNode:
         if rp is not None:  # the schedule, sent when it changes (runtime.driver)
             send_schedule(self, now)
         if localised:  # without a pose from the plant, no state (the coordinator holds)
-            state = StateMessage(
-                epoch=self.epoch, seq=self.seq, send_time=self.clock(), vehicle=self.index,
-                pose=tuple(own.tolist()), time=now, flags=flags,
-            )  # fmt: skip
-            self._send(encode(state))
-            self.seq += 1
+            self.publish_state(own, now, flags)
         tick = VehicleTick(
             now, self.pose.copy(), traj_now.copy(), self.form.copy(),
             bool(flags & StateFlag.SAFE_MODE), out.reason, docking, parked, flags, carried,
         )  # fmt: skip
         self._log.append(tick)
         return tick
+
+    def publish_state(self, pose: FloatArray, now: float, flags: int) -> None:
+        """Publish this vehicle's measured ``pose`` at ``now`` with its status ``flags``."""
+        state = StateMessage(
+            epoch=self.epoch, seq=self.seq, send_time=self.clock(), vehicle=self.index,
+            pose=tuple(np.asarray(pose, dtype=float).reshape(3).tolist()), time=now, flags=flags,
+        )  # fmt: skip
+        self._send(encode(state))
+        self.seq += 1
 
     def _send(self, frame: bytes) -> None:
         """Seal (with keys: one tag for the coordinator and each child) and publish."""
