@@ -217,7 +217,6 @@ int fmpc_gate(fmpc_state *s, int channel, const unsigned char *b, unsigned long 
     unsigned long frame = channel == 0 ? (unsigned long)FMPC_PARAM_SIZE
                                        : (unsigned long)FMPC_STATE_SIZE;
     fmpc_u64 epoch, seq;
-    double ahead, since;
     int r;
     if (channel != 0 && (channel != 1 || PARENT < 0)) return FMPC_E_WRONG_KEY;
     if (n > 4096UL) return FMPC_E_OVERSIZE;
@@ -235,15 +234,9 @@ int fmpc_gate(fmpc_state *s, int channel, const unsigned char *b, unsigned long 
         if (s->gate_has[channel] && (epoch < s->gate_epoch[channel]
             || (epoch == s->gate_epoch[channel] && seq <= s->gate_seq[channel])))
             return FMPC_E_REPLAY;
-        if ((double)epoch > 1000.0 * (now + MAX_AGE)) return FMPC_E_EPOCH_FUTURE;
-        if (s->gate_has[channel] && epoch == s->gate_epoch[channel]) {
-            ahead = (double)(seq - s->gate_seq[channel]);
-            since = now - s->gate_time[channel];
-        } else {
-            ahead = (double)seq;
-            since = now - 1e-3 * (double)epoch;
-        }
-        if (ahead > GATE_SEQ_SLACK + GATE_SEQ_RATE * (since > 0.0 ? since : 0.0))
+        if (fm_epoch_future(epoch, now)) return FMPC_E_EPOCH_FUTURE;
+        if (fm_seq_jumps(s->gate_has[channel] && epoch == s->gate_epoch[channel], seq,
+                         s->gate_seq[channel], s->gate_time[channel], epoch, now))
             return FMPC_E_SEQ_JUMP;
         s->gate_has[channel] = 1;
         s->gate_epoch[channel] = epoch;

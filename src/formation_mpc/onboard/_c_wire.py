@@ -355,22 +355,38 @@ int fmpc_step(fmpc_state *s, const fmpc_inputs *in, double wheels[2])
 }
 """
 
+BOUNDS = """\
+/* filter.epoch_from_future: a sender's start (ms) more than MAX_AGE ahead of now */
+static int fm_epoch_future(fmpc_u64 epoch, double now)
+{
+    return (double)epoch > 1000.0 * (now + MAX_AGE);
+}
+
+/* filter.seq_jumps: seq ahead of what can have been sent since the last accepted one of the
+   same epoch (`same`, received at last_time) or since the epoch's start */
+static int fm_seq_jumps(int same, fmpc_u64 seq, fmpc_u64 last_seq, double last_time,
+                        fmpc_u64 epoch, double now)
+{
+    double ahead, since;
+    if (same) {
+        ahead = (double)(seq - last_seq);
+        since = now - last_time;
+    } else {
+        ahead = (double)seq;
+        since = now - 1e-3 * (double)epoch;
+    }
+    return ahead > SEQ_SLACK + MAX_SEQ_RATE * (since > 0.0 ? since : 0.0);
+}
+"""
+
 EXTRA_JUDGE = """\
     {
         double lag = m->send_time - m->sample_time;
         if (lag > MAX_SAMPLE_LAG || lag < -MAX_AGE) return FMPC_SAMPLE_TIME;
-        if ((double)m->epoch > 1000.0 * (now + MAX_AGE)) return FMPC_EPOCH_FUTURE;
+        if (fm_epoch_future(m->epoch, now)) return FMPC_EPOCH_FUTURE;
     }"""
 
 SEQ_JUDGE = """\
-    {
-        double ahead, since;
-        if (s->has_last && m->epoch == s->last_epoch) {
-            ahead = (double)(m->seq - s->last_seq);
-            since = now - s->last_time;
-        } else {
-            ahead = (double)m->seq;
-            since = now - 1e-3 * (double)m->epoch;
-        }
-        if (ahead > SEQ_SLACK + MAX_SEQ_RATE * (since > 0.0 ? since : 0.0)) return FMPC_SEQ_JUMP;
-    }"""
+    if (fm_seq_jumps(s->has_last && m->epoch == s->last_epoch, m->seq, s->last_seq, s->last_time,
+                     m->epoch, now))
+        return FMPC_SEQ_JUMP;"""

@@ -293,19 +293,16 @@ def generate_onboard_c(
         "EXTRA_JUDGE": "",
         "SEQ_JUDGE": "",
     }
-    rate = getattr(filter_settings, "max_seq_rate", 1e300)  # the receive gate's bound
-    slack = getattr(filter_settings, "seq_slack", 1e300)  # (filter.seq_jumps)
-    extra = (
-        f"static const double GATE_SEQ_RATE = {_d(rate)};\n"
-        f"static const double GATE_SEQ_SLACK = {_d(slack)};\n"
-    )
+    # the sequence bound of the receive gate (always) and of the filter (with max_seq_rate)
+    rate = getattr(filter_settings, "max_seq_rate", 1e300)
+    slack = getattr(filter_settings, "seq_slack", 1e300)
+    extra = f"static const double MAX_SEQ_RATE = {_d(rate)};\n"
+    extra += f"static const double SEQ_SLACK = {_d(slack)};\n" + _c_wire.BOUNDS
     if hasattr(filter_settings, "max_sample_lag"):
         values["EXTRA_JUDGE"] = _c_wire.EXTRA_JUDGE
         extra += f"static const double MAX_SAMPLE_LAG = {_d(filter_settings.max_sample_lag)};\n"
     if hasattr(filter_settings, "max_seq_rate"):
         values["SEQ_JUDGE"] = _c_wire.SEQ_JUDGE
-        extra += f"static const double MAX_SEQ_RATE = {_d(filter_settings.max_seq_rate)};\n"
-        extra += f"static const double SEQ_SLACK = {_d(filter_settings.seq_slack)};\n"
     header = Template(_c_control.HEADER).substitute(values)
     source = Template(_c_control.CONTROL).substitute(values)
     source += extra + _c_sha256.SHA256 + Template(_c_wire.WIRE).substitute(values)

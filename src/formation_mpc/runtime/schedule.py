@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_mpc.errors import InputError
+from formation_mpc.onboard.filter import epoch_from_future
 from formation_mpc.onboard.messages import HEADER, MAGIC, VERSION
 
 __all__ = [
@@ -193,7 +194,7 @@ def judge_schedule(
         return "from-future"
     if now - msg.start > max_age:
         return "too-old"
-    if msg.epoch > (now + max_age) * 1000.0:
+    if epoch_from_future(msg.epoch, now, max_age):
         return "epoch-from-future"
     if last is not None and (msg.epoch, msg.seq) <= last:
         return "not-newer"
