@@ -74,7 +74,6 @@ def test_no_module_over_500_lines() -> None:
         mod: n
         for mod, path in _modules()
         if (n := len(path.read_text(encoding="utf-8").splitlines())) > 500
-        and mod != "formation_mpc.explicit.mpqp"
     }
     assert long == {}
 

@@ -97,6 +97,10 @@ FORMATION_MIN_RADIUS = 1e-7
 #: The modules whose code decides what a compiled law is (the problem's arrays are hashed apart).
 SOLVER_MODULES = (
     "formation_mpc.explicit.mpqp",
+    "formation_mpc.explicit.problem",
+    "formation_mpc.explicit.qp",
+    "formation_mpc.explicit.explore",
+    "formation_mpc.explicit.scaling",
     "formation_mpc.explicit.region",
     "formation_mpc.explicit.law",
     "formation_mpc.explicit.pointloc",
