@@ -83,8 +83,8 @@ def _poses_at(csv_path: Path, t: float) -> dict[str, np.ndarray]:
 def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str) -> None:
     """The default scenario (disturbances off: both sides deterministic, its first 10 s: the
     docking step is over by 6.2 s) as 6 processes follows the in-process simulation to 0.05 m
-    up to the reference's arrival, ends in the same docking balls, 0 messages lost; with k^A
-    at the reference's state (default) and at each vehicle's own state ("own")."""
+    up to the reference's arrival and ends within 0.05 m of its final poses, 0 messages lost;
+    with k^A at the reference's state (default) and at each vehicle's own state ("own")."""
     from formation_mpc.scenario import load_scenario
     from formation_mpc.scenario.dump import scenario_to_toml
 
@@ -122,16 +122,14 @@ def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str)
         for i, vid in enumerate(sim.vehicle_ids)
     }
     assert max(gaps.values()) < 0.05, gaps
-    # at the end every vehicle of both runs is parked in its docking ball (bang-bang docking
-    # turns a few ms of timing into another lattice point of the ball: docs/runtime.md)
+    # at the end every vehicle of both runs is docked at the foot of the perpendicular from
+    # its slot onto its heading (the docking stop: docs/simulation.md, "Docking"), 0.05 m apart
     final = _poses_at(out / "trajectories.csv", 10.0)
-    laws = compile_mode_laws(sc.formation, sc.trajectory.alpha, None)
-    dock_radius = Scheme(sc, laws, SchemeOptions.from_scenario(sc)).dock_radius
     final_gaps = {
         vid: float(np.hypot(*(final[vid] - sim.poses[-1, :2, i])))
         for i, vid in enumerate(sim.vehicle_ids)
     }
-    assert max(final_gaps.values()) <= 2.0 * dock_radius + 1e-9, final_gaps
+    assert max(final_gaps.values()) < 0.05, final_gaps
     print("gaps at arrival:", gaps, "final:", final_gaps)
     assert metrics["messages_lost"] == 0
     assert metrics["messages_rejected"] == {}

@@ -187,6 +187,7 @@ static const fmpc_real WRAP_LIMIT = (fmpc_real)${WRAP_LIMIT};
 static const fmpc_real ALPHA[2] = {(fmpc_real)${ALPHA}, (fmpc_real)${DOCK_ALPHA}};
 static const fmpc_real IN_BOUND2[2] = {(fmpc_real)${IN_BOUND2}, (fmpc_real)${DOCK_IN_BOUND2}};
 static const fmpc_real RHO2[2] = {(fmpc_real)${RHO2}, (fmpc_real)${DOCK_RHO2}};
+static const fmpc_real SETTLE = (fmpc_real)${DOCK_SETTLE};
 static const fmpc_real DELTA = (fmpc_real)${DELTA};
 static const fmpc_real TWO_DELTA = (fmpc_real)${TWO_DELTA};
 static const fmpc_real ALIGN_TOL = (fmpc_real)${ALIGN_TOL};
@@ -274,6 +275,24 @@ static int fm_entry(const fmpc_real s[3], const fmpc_real u[2], fmpc_real dt, in
     return 1;
 }
 
+/* target.corner_settle_time for docking (entry, then on to the vertex of |x(t)|^2, capped at
+   dt), target.corner_entry_time otherwise: 1 and *tau if the held corner stops within dt */
+static int fm_stop(const fmpc_real s[3], const fmpc_real u[2], fmpc_real dt, int dock,
+                   fmpc_real *tau)
+{
+    fmpc_real v = u[0] + u[1], w = u[0] - u[1], a, b, t, vertex;
+    if (!fm_entry(s, u, dt, dock, &t)) return 0;
+    if (dock) {
+        a = v * v + w * w;
+        b = FM_C(2.0) * (v * (s[0] * FM_COS(s[2]) + s[1] * FM_SIN(s[2])) + w * s[2]);
+        vertex = a > 0 ? -b / (FM_C(2.0) * a) : FM_C(0.0);
+        if (vertex > t) t = vertex;
+        if (t > dt) t = dt;
+    }
+    *tau = t;
+    return 1;
+}
+
 /* terminal.k_aux: the sampled auxiliary law, u in {(+-a, -+a), (a, a), 0} */
 static void fm_k_aux(const fmpc_real s[3], int dock, fmpc_real u[2])
 {
@@ -311,14 +330,21 @@ void fmpc_corner(const fmpc_real a[8], const fmpc_real x[3], int docking, fmpc_r
         fmpc_real sig = aux[j] / alpha + (((r[0] + r[1] * x[0]) + r[2] * x[1]) + r[3] * x[2]);
         u[j] = sig >= 0 ? alpha : -alpha;
     }
-    if (fm_in_target(x, dock)) { u[0] = FM_C(0.0); u[1] = FM_C(0.0); }
+    if (fm_in_target(x, dock)) {
+        /* target.settle_corners: inside the docking ball, drive along the heading to the foot
+           of the perpendicular from the slot; else (and inside Θ) stand */
+        fmpc_real along = x[0] * FM_COS(x[2]) + x[1] * FM_SIN(x[2]);
+        u[0] = FM_C(0.0);
+        u[1] = FM_C(0.0);
+        if (dock && FM_FABS(along) > SETTLE) { u[0] = -fm_sign(along) * alpha; u[1] = u[0]; }
+    }
 }
 
-/* target.apply_held for a corner: the arc, stopped at the entry into the ball */
+/* VehicleController.propagate's period: the arc of a corner held to its stop (fm_stop) */
 static void fm_held(const fmpc_real s[3], const fmpc_real u[2], int dock, fmpc_real out[3])
 {
     fmpc_real tau;
-    fm_arc(s, u, fm_entry(s, u, DELTA, dock, &tau) ? tau : DELTA, out);
+    fm_arc(s, u, fm_stop(s, u, DELTA, dock, &tau) ? tau : DELTA, out);
 }
 
 /* VehicleController.propagate; 0, or -1 when `periods` exceeds FMPC_MAX_PERIODS */
@@ -337,7 +363,7 @@ int fmpc_propagate(const fmpc_real a[8], const fmpc_real x[3], long periods, int
     }
     fmpc_corner(a, s, dock, corner);
     state[0] = s[0]; state[1] = s[1]; state[2] = s[2];
-    *stop_after = (fm_entry(s, corner, DELTA, dock, &t) && t < DELTA) ? t : DELTA;
+    *stop_after = (fm_stop(s, corner, DELTA, dock, &t) && t < DELTA) ? t : DELTA;
     return 0;
 }
 

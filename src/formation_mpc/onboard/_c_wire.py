@@ -212,7 +212,7 @@ static int fm_set_period(fmpc_state *s, const fmpc_params *m, long p, double shi
             s->period_state[2] = fm_hwrap(s->period_state[2]);
         }
         fmpc_corner(m->matrix, s->period_state, dock, s->traj);
-        s->stop_after = fm_entry(s->period_state, s->traj, DELTA, dock, &s->stop_after)
+        s->stop_after = fm_stop(s->period_state, s->traj, DELTA, dock, &s->stop_after)
             ? s->stop_after : DELTA;
     } else if (fmpc_propagate(m->matrix, m->state, p, dock, s->period_state, s->traj,
                               &s->stop_after) != 0) {

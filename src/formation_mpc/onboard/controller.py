@@ -28,8 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_mpc.errors import InputError
-from formation_mpc.trajectory.feedback import apply_held, bang_bang, hysteresis_wrap
-from formation_mpc.trajectory.terminal import corner_entry_time
+from formation_mpc.trajectory.feedback import bang_bang, hysteresis_wrap
+from formation_mpc.trajectory.target import corner_entry_time, corner_settle_time, settle_corners
 from formation_mpc.vehicle import WHEEL_LIMIT, arc_step, rotation, speeds_to_wheels, wrap_angle
 
 FloatArray = NDArray[np.float64]
@@ -214,22 +214,29 @@ class VehicleController:
     ) -> FloatArray:
         """``k^A`` (19)-(24) at goal-frame states ``(3, n)``: corners ``(2, n)``.
 
-        ``docking``: a docking follower's own matrix, with the docking share and ball.
+        ``docking``: a docking follower's own matrix, with the docking share and ball; inside
+        the ball the follower drives along its heading to its nearest point
+        (:func:`~formation_mpc.trajectory.target.settle_corners`) instead of standing.
         """
         c = self.config
         alpha, radius = (c.dock_alpha, c.dock_radius) if docking else (c.alpha, c.target_radius)
         u = bang_bang(matrix, states, alpha=alpha, target_radius=radius, delta=c.delta)
+        if docking:
+            u = settle_corners(u, states, alpha, radius)
         return np.asarray(u, dtype=float)
 
     def trajectory(
         self, matrix: FloatArray, states: FloatArray, *, docking: bool = False
     ) -> TrajectoryPart:
-        """The corner at each sampled state ``(3, n)`` and its entry stop within ``δ``."""
+        """The corner at each sampled state ``(3, n)`` and its stop within ``δ``: the entry into
+        Θ, or for ``docking`` the nearest point to the slot once inside the docking ball
+        (:func:`~formation_mpc.trajectory.target.corner_settle_time`)."""
         c = self.config
         radius = c.dock_radius if docking else c.target_radius
         s = np.asarray(states, dtype=float).reshape(3, -1)
         wheels = self.corner(matrix, s, docking=docking)
-        stop = np.minimum(corner_entry_time(s, wheels, c.delta, radius), c.delta)
+        stop_time = corner_settle_time if docking else corner_entry_time
+        stop = np.minimum(stop_time(s, wheels, c.delta, radius), c.delta)
         return TrajectoryPart(wheels, np.asarray(stop, dtype=float))
 
     def propagate(
@@ -238,15 +245,13 @@ class VehicleController:
         """The sampled state ``periods`` periods after the broadcast one, holding the same ``A``.
 
         Each period evaluates ``k^A`` at the period's sampled state (29) and holds it on the
-        exact arc with the entry stop; ``periods = 0`` is the broadcast period itself.
+        exact arc with its stop (:meth:`trajectory`); ``periods = 0`` is the broadcast period.
         """
-        c = self.config
-        radius = c.dock_radius if docking else c.target_radius
         s = np.asarray(state, dtype=float).reshape(3, 1).copy()
         a = np.asarray(matrix, dtype=float).reshape(2, 4)
         for _ in range(int(periods)):
-            u = self.corner(a, s, docking=docking)
-            s = apply_held(s, u, c.delta, target_radius=radius).states
+            held = self.trajectory(a, s, docking=docking)
+            s = arc_step(s, held.wheels, held.stop_after)
             s[2] = hysteresis_wrap(s[2])
         part = self.trajectory(a, s, docking=docking)
         return ReferencePeriod(s[:, 0].copy(), part.wheels[:, 0].copy(), float(part.stop_after[0]))

@@ -35,10 +35,10 @@ _N_MODES = len(ReferenceMode)
 _FLOAT_MAX = "3.4028234663852886e38"
 
 # Hand counts of the generated functions (flops: + - * /; cmp: comparisons; fn: libm calls).
-_CORNER = (46, 16, 2)  # fmpc_corner: k_aux (hypot, atan2), sigma, the ball
-_HELD = (62, 7, 6)  # entry time (cos, sin, sqrt) + arc (cos, sin, sin)
+_CORNER = (51, 20, 4)  # fmpc_corner: k_aux (hypot, atan2), sigma, the ball, settle (cos, sin)
+_HELD = (77, 11, 8)  # stop: entry (cos, sin, sqrt) + vertex (cos, sin); arc (cos, sin, sin)
 _WRAP = (4, 5, 1)  # hysteresis wrap (fmod)
-_ENTRY = (31, 6, 3)
+_ENTRY = (46, 10, 5)  # the last period's stop: entry + vertex
 _ARC = (31, 1, 3)
 _FORMATION = (15, 4, 3)  # parameters (cos, sin, fmod), wheels, clip; without the law
 _STEP = (24, 40, 2)  # times, filter, hold, world frame, combination (floor x2)
@@ -226,7 +226,7 @@ def generate_onboard_c(
     law_code, cases, law_bytes, law_worst = _laws_c(laws, precision)
     # the reference's own constants (numpy-only modules, imported on use)
     from formation_mpc.trajectory.feedback import WRAP_BAND
-    from formation_mpc.trajectory.target import ENTRY_SHRINK, TARGET_TOLERANCE
+    from formation_mpc.trajectory.target import ENTRY_SHRINK, SETTLE_FRACTION, TARGET_TOLERANCE
     from formation_mpc.trajectory.terminal import ALIGN_TOL
     from formation_mpc.vehicle import _SINC_HALF, WHEEL_LIMIT
 
@@ -264,6 +264,7 @@ def generate_onboard_c(
         "DOCK_IN_BOUND2": _d(bound2(c.dock_radius)),
         "RHO2": _d(rho2(c.target_radius)),
         "DOCK_RHO2": _d(rho2(c.dock_radius)),
+        "DOCK_SETTLE": _d(SETTLE_FRACTION * c.dock_radius),
         "DELTA": _d(delta),
         "TWO_DELTA": _d(2.0 * delta),
         "ALIGN_TOL": _d(ALIGN_TOL),

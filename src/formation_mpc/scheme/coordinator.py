@@ -80,7 +80,7 @@ from formation_mpc.scheme.geometry import (
 from formation_mpc.trajectory.feedback import to_goal_frame
 from formation_mpc.trajectory.mpc import TrajectoryMPC
 from formation_mpc.trajectory.settings import TrajectorySettings
-from formation_mpc.trajectory.terminal import in_target
+from formation_mpc.trajectory.target import in_target, settled
 from formation_mpc.vehicle import WHEEL_LIMIT
 
 FloatArray = NDArray[np.float64]
@@ -88,14 +88,14 @@ BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
 
-# Relative slack of the "docked" test. A docking follower stops at its entry into the ball
-# (radius shrunk by 1e-9, trajectory.target.ENTRY_SHRINK), but a clock cannot resolve that
-# instant: the simulation's event loop resolves time to 1e-9 s, and a distributed run's
-# wall-clock seconds since the Unix epoch (float64 at ~1.8e9 s) to 2.4e-7 s, which at the
-# largest wheel speeds (|v|, |w| ≤ 2) is up to 4.8e-7 m or rad. A follower stopped that far
-# outside the ball faces a next entry stop (< 1e-6 s) too short for any clock to act on and
-# stands there for ever (measured: 3.8e-8 m outside a 0.02 m ball in a distributed run). The
-# slack, 2e-6 at a 0.02 m ball, covers it four times over.
+# Relative slack of the "docked" test. A docking follower whose period ends just after its
+# entry into the ball stops on the rim (radius shrunk by 1e-9, trajectory.target.ENTRY_SHRINK),
+# but a clock cannot resolve that instant: the simulation's event loop resolves time to 1e-9 s,
+# and a distributed run's wall-clock seconds since the Unix epoch (float64 at ~1.8e9 s) to
+# 2.4e-7 s, which at the largest wheel speeds (|v|, |w| ≤ 2) is up to 4.8e-7 m or rad. A
+# follower stopped that far outside the ball faces a next entry stop (< 1e-6 s) too short for
+# any clock to act on and stands there for ever (measured: 3.8e-8 m outside a 0.02 m ball in a
+# distributed run). The slack, 2e-6 at a 0.02 m ball, covers it four times over.
 DOCK_BALL_SLACK = 1e-4
 
 
@@ -276,14 +276,17 @@ class Scheme:
         return np.asarray(to_goal_frame(reference.reshape(3, 1), self.goal)[:, 0], dtype=float)
 
     def in_dock_ball(self, poses: FloatArray) -> BoolArray:
-        """Whether each vehicle's state relative to its goal slot is inside the docking ball."""
+        """Whether each vehicle is docked: its state relative to its goal slot inside the docking
+        ball and :func:`~formation_mpc.trajectory.target.settled` (at the foot of the
+        perpendicular from the slot onto its heading, where the docking law drives it)."""
         # to_goal_frame wraps the heading with hysteresis (only beyond π + 0.5) instead of
         # wrap_angle: the two differ only where |θ| > π, far outside any docking ball (< π).
         g = self.goal_slots
         rel = np.column_stack(
             [to_goal_frame(poses[:, k].reshape(3, 1), g[:, k])[:, 0] for k in range(g.shape[1])]
         ).reshape(3, -1)
-        return np.asarray(in_target(rel, self.dock_radius * (1.0 + DOCK_BALL_SLACK)), dtype=bool)
+        inside = in_target(rel, self.dock_radius * (1.0 + DOCK_BALL_SLACK))
+        return np.asarray(inside & settled(rel, self.dock_radius), dtype=bool)
 
     def slot_error(self, poses: FloatArray) -> FloatArray:
         """Distance ``(M,)`` of every vehicle from its goal slot."""

@@ -4,7 +4,10 @@
 A vehicle holds its wheels over an interval on the exact arc (``vehicle.arc_step``) and stops
 the instant it enters Θ; :func:`apply_held` is the one implementation of that step, used by the
 prediction (:mod:`.mpc`, :mod:`.robust`), the auxiliary manoeuvre (:mod:`.terminal`) and the
-plant (:mod:`.parking`). Numpy only: this runs on a vehicle.
+plant (:mod:`.parking`). A docking follower (DESIGN.md, §5.3) holds its corner on through its
+docking ball to the nearest point instead (:func:`corner_settle_time`) and, inside the ball,
+drives along its heading to the foot of the perpendicular from its slot (:func:`settle_corners`).
+Numpy only: this runs on a vehicle.
 """
 
 from __future__ import annotations
@@ -19,12 +22,17 @@ from formation_mpc.vehicle import FloatArray, arc_step, state_columns
 
 __all__ = [
     "ENTRY_SHRINK",
+    "SETTLE_FRACTION",
     "TARGET_TOLERANCE",
     "HeldStep",
+    "along_offset",
     "apply_held",
     "corner_entry_time",
     "corner_exit_time",
+    "corner_settle_time",
     "in_target",
+    "settle_corners",
+    "settled",
 ]
 
 ENTRY_SHRINK = 1.0 - 1e-9
@@ -42,6 +50,16 @@ def in_target(states: ArrayLike, radius: float) -> np.ndarray:
     return np.asarray(s[0] ** 2 + s[1] ** 2 + s[2] ** 2 <= bound * bound)
 
 
+def _corner_quadratic(s: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(w, a, b)`` of a held pure corner: the turn rate ``w = u_l − u_r`` and the squared
+    distance ``|x(t)|² = a t² + b t + |x|²`` to the origin of ``(x, y, θ)`` (``v·w = 0``)."""
+    v = u[0] + u[1]
+    w = u[0] - u[1]
+    a = v * v + w * w
+    b = 2.0 * (v * (s[0] * np.cos(s[2]) + s[1] * np.sin(s[2])) + w * s[2])
+    return w, a, b
+
+
 def corner_entry_time(
     states: ArrayLike, wheels: ArrayLike, dt: ArrayLike, radius: float
 ) -> FloatArray:
@@ -54,11 +72,8 @@ def corner_entry_time(
     """
     s = state_columns(states)
     u = np.asarray(wheels, dtype=float).reshape(2, -1)
-    v = u[0] + u[1]
-    w = u[0] - u[1]
+    w, a, b = _corner_quadratic(s, u)
     rho = radius * ENTRY_SHRINK
-    a = v * v + w * w
-    b = 2.0 * (v * (s[0] * np.cos(s[2]) + s[1] * np.sin(s[2])) + w * s[2])
     c = s[0] ** 2 + s[1] ** 2 + s[2] ** 2 - rho * rho
     # discriminant b² - 4ac in its cancellation-free form 4a(ρ² - q), q = squared miss distance
     cross = s[0] * np.sin(s[2]) - s[1] * np.cos(s[2])
@@ -86,11 +101,8 @@ def corner_exit_time(
     """
     s = state_columns(states)
     u = np.asarray(wheels, dtype=float).reshape(2, -1)
-    v = u[0] + u[1]
-    w = u[0] - u[1]
+    _, a, b = _corner_quadratic(s, u)
     r = radius * ENTRY_SHRINK
-    a = v * v + w * w
-    b = 2.0 * (v * (s[0] * np.cos(s[2]) + s[1] * np.sin(s[2])) + w * s[2])
     c = np.minimum(s[0] ** 2 + s[1] ** 2 + s[2] ** 2 - r * r, 0.0)
     root = np.sqrt(b * b - 4.0 * a * c)  # ≥ |b|: c ≤ 0
     moving = a > 0.0
@@ -100,6 +112,65 @@ def corner_exit_time(
     tau = np.where(moving, big, np.inf)
     dt_arr = np.broadcast_to(np.asarray(dt, dtype=float), tau.shape)
     return np.asarray(np.where(tau < dt_arr, tau, np.inf), dtype=float)
+
+
+def corner_settle_time(
+    states: ArrayLike, wheels: ArrayLike, dt: ArrayLike, radius: float
+) -> FloatArray:
+    """The docking stop of a held corner: once inside the ball, at its nearest point.
+
+    Where the corner is inside the ball of ``radius`` at some time in ``[0, dt]`` (it starts
+    inside or enters, :func:`corner_entry_time`), it is held on to the instant of least
+    ``x² + y² + θ²`` — the vertex ``t* = −b/(2a)`` of the convex quadratic, the foot of the
+    perpendicular from the goal onto a drive, heading 0 on a turn — capped at ``dt``; ``inf``
+    where it stays outside. The entry stop rests on the rim where the corner came in, so two
+    runs a few milliseconds apart rest up to a ball's diameter apart; the nearest point of the
+    same line is the same (docs/simulation.md, "Docking").
+    """
+    s = state_columns(states)
+    u = np.asarray(wheels, dtype=float).reshape(2, -1)
+    _, a, b = _corner_quadratic(s, u)
+    tau = corner_entry_time(s, u, dt, radius)
+    dt_arr = np.broadcast_to(np.asarray(dt, dtype=float), tau.shape)
+    moving = a > 0.0
+    vertex = np.where(moving, -b / np.where(moving, 2.0 * a, 1.0), 0.0)
+    settle = np.minimum(np.maximum(vertex, tau), dt_arr)
+    return np.asarray(np.where(np.isfinite(tau), settle, np.inf), dtype=float)
+
+
+SETTLE_FRACTION = 0.1
+"""A docked state's largest offset along its heading from the goal, as a fraction of the
+docking ball's radius (:func:`settled`): 4 mm in the default 0.04 m ball, twice the default
+measurement noise, so a noisy measurement of a settled vehicle is judged settled."""
+
+
+def along_offset(states: ArrayLike) -> FloatArray:
+    """``x cos θ + y sin θ`` ``(n,)``: the goal-frame position's offset along the heading."""
+    s = state_columns(states)
+    return np.asarray(s[0] * np.cos(s[2]) + s[1] * np.sin(s[2]), dtype=float)
+
+
+def settled(states: ArrayLike, radius: float) -> np.ndarray:
+    """Within ``SETTLE_FRACTION·radius`` of the goal along the heading; boolean ``(n,)``."""
+    return np.asarray(np.abs(along_offset(states)) <= SETTLE_FRACTION * radius)
+
+
+def settle_corners(
+    corners: ArrayLike, states: ArrayLike, alpha: float, radius: float
+) -> FloatArray:
+    """The docking law inside the docking ball: drive along the heading toward the goal.
+
+    ``corners`` ``(2, n)`` is ``k^A`` (0 inside the ball); a state inside the ball of
+    ``radius`` that is not :func:`settled` gets the drive ``∓(α, α)`` toward the foot of the
+    perpendicular from the goal (held to it by :func:`corner_settle_time`), the rest keep
+    theirs. The lateral offset stays: a vehicle on wheels cannot move sideways (DESIGN.md).
+    """
+    s = state_columns(states)
+    u = np.array(np.asarray(corners, dtype=float).reshape(2, -1))
+    along = along_offset(s)
+    drive = in_target(s, radius) & (np.abs(along) > SETTLE_FRACTION * radius)
+    u[:, drive] = -np.sign(along[drive]) * alpha
+    return u
 
 
 def _ball_samples(
