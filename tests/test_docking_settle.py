@@ -175,6 +175,8 @@ def test_the_default_scenario_docks_every_follower_settled(noise: bool) -> None:
     )  # fmt: skip
     radius = float(sc.dock_radius)
     assert radius == RADIUS
-    assert np.all(np.linalg.norm(rel, axis=0) <= radius * (1.0 + 1e-4))
+    # docked is judged on the measured state: with noise the true one may lie a few σ outside
+    slack = 4.0 * math.sqrt(3.0) * sc.measurement_noise_std if noise else 0.0
+    assert np.all(np.linalg.norm(rel, axis=0) <= radius * (1.0 + 1e-4) + slack)
     bound = SETTLE_FRACTION * radius + (4.0 * sc.measurement_noise_std if noise else 1e-9)
     assert np.max(np.abs(along_offset(rel))) <= bound, along_offset(rel)

@@ -109,6 +109,27 @@ def _trace(s: dict[str, Any]) -> tuple[list[tuple[float, Any, bytes | None, byte
         if 60 <= j < 90:  # the parent falls silent: its state goes stale
             parent = None
         ticks.append((now, pose, params, parent))
+    # then the docking step: its own docking messages (DOCKING, target = this vehicle, random
+    # matrices) about once a period, at states outside, on the rim of and inside the docking
+    # ball, some received late (periods propagated: the docking stop, the settle drive), every
+    # third one lost; received within its first period or later
+    rng = np.random.default_rng(5)
+    t_dock = ticks[-1][0] + tick
+    for j in range(150):
+        now = t_dock + j * tick
+        params = None
+        if j % 7 == 0 and j % 21 != 14:
+            scale = float(rng.choice([0.02, 0.04, 0.06, 0.15]))
+            late = float(rng.choice([0.005, 0.05, 0.2]))
+            msg = ParameterMessage(
+                epoch=1, seq=seq, send_time=now - 0.005, sample_time=now - late,
+                matrix=tuple(rng.normal(size=8)), state=tuple(rng.uniform(-1, 1, 3) * scale),
+                target=cfg.index, flags=int(ParameterFlag.DOCKING),
+            )  # fmt: skip
+            params = encode(msg)
+            seq += 1
+        st = StateMessage(epoch=2, seq=1000 + j, send_time=now, vehicle=k_par, pose=pose, time=now)
+        ticks.append((now, pose, params, encode(st)))
     return ticks, len(ticks)
 
 
@@ -187,9 +208,10 @@ def _split(got: list[tuple[Any, ...]], expect: list[tuple[Any, ...]], kinds: lis
 
 
 def test_the_trace_exercises_the_vehicle_step(cases: dict[str, Any]) -> None:
-    """The trace has safe mode, normal ticks, a missing parent and parked ticks (flags 1, 0,
-    8, 2), so the equality below covers every branch of the broadcast path."""
-    assert {0, 1, 2, 8} <= set(cases["flags"])
+    """The trace has safe mode, normal ticks, a missing parent, parked and docking ticks
+    (flags 1, 0, 8, 2, 4), so the equality below covers every branch of the broadcast path and
+    the docking path (the docking stop and the settle drive)."""
+    assert {0, 1, 2, 4, 8} <= set(cases["flags"])
 
 
 @pytest.mark.parametrize("target", tg.TARGETS, ids=lambda t: t.name)
@@ -518,7 +540,9 @@ def test_keyed_step_equals_the_keyed_python_vehicle(target: tg.Target, setup, au
     assert {0, 1, 8} <= {int(f) for f in e[:, 0]}
     params_rejected, parent_rejected = ref.node.params.rejected, ref.node.parent_inbox.rejected
     assert params_rejected["bad-mac"] >= 3 and params_rejected["replay"] >= 2
-    assert parent_rejected == {"bad-mac": 5}  # ticks 13, 53, 93, 133, 173
+    corrupted = sum(1 for j, t in enumerate(ticks) if t[3] is not None and j % 40 == 13)
+    assert corrupted == 9  # ticks 13, 53, 93, 133, 173 (broadcasts), 213 ... 333 (docking)
+    assert parent_rejected == {"bad-mac": corrupted}
 
 
 # ---- the example firmware loop (examples/firmware): a vehicle of the runtime driven by C ----
@@ -588,8 +612,9 @@ def test_firmware_loop_drives_a_vehicle_of_the_runtime(setup, auth) -> None:
     assert parked == [StateFlag.PARKED, StateFlag.PARKED]
     # the same path up to the corner switches: the Python plant switches at the exact kδ
     # inside a tick (δ = 0.1309 s, tick 0.02 s), the firmware at its next tick (measured
-    # largest gap 0.029 m); in the docking step (bang-bang into the 0.02 m ball) those few ms
-    # choose another lattice point, so there only the end is compared (docs/runtime.md)
+    # largest gap 0.029 m); in the docking step those few ms change the bang-bang docking path,
+    # so there only the end is compared (both end at the foot of the perpendicular from the
+    # slot onto nearly the same heading line: docs/simulation.md, "Docking")
     gap = np.hypot(*(fw.poses[:, :2] - py.poses[:, :2]).T)
     late = StateFlag.DOCKING | StateFlag.CARRIED | StateFlag.PARKED
     docking = [

@@ -251,9 +251,10 @@ static int fm_in_target(const fmpc_real s[3], int dock)
     return s[0] * s[0] + s[1] * s[1] + s[2] * s[2] <= IN_BOUND2[dock];
 }
 
-/* target.corner_entry_time: 1 and *tau if the held corner enters the ball within dt */
+/* target.corner_entry_time: 1 and *tau if the held corner enters the ball within dt; *vertex:
+   the instant of least |x(t)|^2 along it (target._entry's a, b: -b / 2a, 0 without motion) */
 static int fm_entry(const fmpc_real s[3], const fmpc_real u[2], fmpc_real dt, int dock,
-                    fmpc_real *tau)
+                    fmpc_real *tau, fmpc_real *vertex)
 {
     fmpc_real v = u[0] + u[1], w = u[0] - u[1], cs = FM_COS(s[2]), sn = FM_SIN(s[2]);
     fmpc_real a = v * v + w * w;
@@ -263,6 +264,7 @@ static int fm_entry(const fmpc_real s[3], const fmpc_real u[2], fmpc_real dt, in
     fmpc_real miss = (w == 0) ? cross * cross + s[2] * s[2] : s[0] * s[0] + s[1] * s[1];
     fmpc_real disc = FM_C(4.0) * a * (RHO2[dock] - miss);
     fmpc_real t;
+    *vertex = a > 0 ? -b / (FM_C(2.0) * a) : FM_C(0.0);
     if (c <= 0) {
         t = FM_C(0.0);
     } else if (b < 0 && disc >= 0 && a > 0) {
@@ -280,12 +282,9 @@ static int fm_entry(const fmpc_real s[3], const fmpc_real u[2], fmpc_real dt, in
 static int fm_stop(const fmpc_real s[3], const fmpc_real u[2], fmpc_real dt, int dock,
                    fmpc_real *tau)
 {
-    fmpc_real v = u[0] + u[1], w = u[0] - u[1], a, b, t, vertex;
-    if (!fm_entry(s, u, dt, dock, &t)) return 0;
+    fmpc_real t, vertex;
+    if (!fm_entry(s, u, dt, dock, &t, &vertex)) return 0;
     if (dock) {
-        a = v * v + w * w;
-        b = FM_C(2.0) * (v * (s[0] * FM_COS(s[2]) + s[1] * FM_SIN(s[2])) + w * s[2]);
-        vertex = a > 0 ? -b / (FM_C(2.0) * a) : FM_C(0.0);
         if (vertex > t) t = vertex;
         if (t > dt) t = dt;
     }

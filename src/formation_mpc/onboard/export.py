@@ -36,9 +36,9 @@ _FLOAT_MAX = "3.4028234663852886e38"
 
 # Hand counts of the generated functions (flops: + - * /; cmp: comparisons; fn: libm calls).
 _CORNER = (51, 20, 4)  # fmpc_corner: k_aux (hypot, atan2), sigma, the ball, settle (cos, sin)
-_HELD = (77, 11, 8)  # stop: entry (cos, sin, sqrt) + vertex (cos, sin); arc (cos, sin, sin)
+_HELD = (65, 11, 6)  # stop: entry and vertex (cos, sin, sqrt); arc (cos, sin, sin)
 _WRAP = (4, 5, 1)  # hysteresis wrap (fmod)
-_ENTRY = (46, 10, 5)  # the last period's stop: entry + vertex
+_ENTRY = (34, 10, 3)  # the last period's stop: entry and vertex
 _ARC = (31, 1, 3)
 _FORMATION = (15, 4, 3)  # parameters (cos, sin, fmod), wheels, clip; without the law
 _STEP = (24, 40, 2)  # times, filter, hold, world frame, combination (floor x2)

@@ -16,8 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_mpc.onboard.modes import DockingStatus
+from formation_mpc.trajectory.feedback import to_goal_frame
 from formation_mpc.trajectory.mpc import TrajectoryMPC
 from formation_mpc.trajectory.settings import CircleObstacle
+from formation_mpc.trajectory.target import in_target
 
 if TYPE_CHECKING:
     from formation_mpc.scheme.coordinator import Scheme
@@ -129,6 +131,10 @@ def docking_command(
     rigidly with it, so their offsets join its footprint (checked against the obstacles).
     """
     goal = scheme.goal_slots[:, k].copy()
+    if bool(in_target(to_goal_frame(measured[:, k].reshape(3, 1), goal), scheme.dock_radius)[0]):
+        # inside its docking ball the follower's law is the settle drive, whatever the matrix
+        # (trajectory.target.settle_corners): no solve
+        return DockingCommand(int(k), np.zeros((2, 4)), goal, 0.0, True)
     pos = measured[:2, k]
     sub = np.zeros(0, dtype=np.int64) if carried is None else np.asarray(carried, np.int64)
     footprint = np.column_stack([np.zeros(2), measured[:2, sub] - pos[:, None]])

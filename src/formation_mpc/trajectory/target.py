@@ -70,8 +70,15 @@ def corner_entry_time(
     its discriminant is evaluated as ``4a(ρ² - q)`` with ``q`` the squared miss distance (no
     cancellation). States already inside return 0.
     """
-    s = state_columns(states)
-    u = np.asarray(wheels, dtype=float).reshape(2, -1)
+    return _entry(
+        state_columns(states), np.asarray(wheels, dtype=float).reshape(2, -1), dt, radius
+    )[0]
+
+
+def _entry(
+    s: FloatArray, u: FloatArray, dt: ArrayLike, radius: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`corner_entry_time` and the quadratic's ``(a, b)`` it was computed from."""
     w, a, b = _corner_quadratic(s, u)
     rho = radius * ENTRY_SHRINK
     c = s[0] ** 2 + s[1] ** 2 + s[2] ** 2 - rho * rho
@@ -85,7 +92,7 @@ def corner_entry_time(
     tau = np.where(approach, 2.0 * c / denom, np.inf)
     tau = np.where(c <= 0.0, 0.0, tau)
     dt_arr = np.broadcast_to(np.asarray(dt, dtype=float), tau.shape)
-    return np.asarray(np.where(tau <= dt_arr, tau, np.inf), dtype=float)
+    return np.asarray(np.where(tau <= dt_arr, tau, np.inf), dtype=float), a, b
 
 
 def corner_exit_time(
@@ -129,8 +136,7 @@ def corner_settle_time(
     """
     s = state_columns(states)
     u = np.asarray(wheels, dtype=float).reshape(2, -1)
-    _, a, b = _corner_quadratic(s, u)
-    tau = corner_entry_time(s, u, dt, radius)
+    tau, a, b = _entry(s, u, dt, radius)
     dt_arr = np.broadcast_to(np.asarray(dt, dtype=float), tau.shape)
     moving = a > 0.0
     vertex = np.where(moving, -b / np.where(moving, 2.0 * a, 1.0), 0.0)
@@ -141,7 +147,8 @@ def corner_settle_time(
 SETTLE_FRACTION = 0.1
 """A docked state's largest offset along its heading from the goal, as a fraction of the
 docking ball's radius (:func:`settled`): 4 mm in the default 0.04 m ball, twice the default
-measurement noise, so a noisy measurement of a settled vehicle is judged settled."""
+measurement noise (0.002 m), so a measurement of a vehicle settled at the foot is judged settled
+about 95% of the time (a settle re-driven from a noisy measurement: about 5 in 6 at once)."""
 
 
 def along_offset(states: ArrayLike) -> FloatArray:
@@ -167,9 +174,8 @@ def settle_corners(
     """
     s = state_columns(states)
     u = np.array(np.asarray(corners, dtype=float).reshape(2, -1))
-    along = along_offset(s)
-    drive = in_target(s, radius) & (np.abs(along) > SETTLE_FRACTION * radius)
-    u[:, drive] = -np.sign(along[drive]) * alpha
+    drive = in_target(s, radius) & ~settled(s, radius)
+    u[:, drive] = -np.sign(along_offset(s)[drive]) * alpha
     return u
 
 
