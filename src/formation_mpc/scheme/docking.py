@@ -58,7 +58,7 @@ class DockingUpdate:
     status: IntArray  # (M,) FOLLOWING, DOCKING, CARRIED or PARKED
     carrier: IntArray  # (M,) the docking ancestor a CARRIED follower moves with, else −1
     started: IntArray  # followers that start docking now
-    finished: IntArray  # followers whose docking ended now (inside the docking ball)
+    finished: IntArray  # followers whose docking ended now (docked: in the ball, settled)
 
 
 def docking_update(
@@ -72,12 +72,14 @@ def docking_update(
 ) -> DockingUpdate:
     """Docking transitions at one trajectory instant once the reference is inside Θ.
 
-    Vehicles are visited in tree (topological) order, parents first. A docking follower whose
-    own slot-relative state is inside the docking ball is parked. A following (or carried)
-    follower with a docking ancestor is *carried* by the nearest one (it applies that
+    ``in_dock_ball``: docked (:meth:`Scheme.in_dock_ball
+    <formation_mpc.scheme.coordinator.Scheme.in_dock_ball>`: inside the docking ball and
+    settled along its heading). Vehicles are visited in tree (topological) order, parents
+    first. A docking follower whose own slot-relative state is docked is parked. A following
+    (or carried) follower with a docking ancestor is *carried* by the nearest one (it applies that
     ancestor's corners, so the subtree translates rigidly and its relative geometry is kept);
-    otherwise it starts docking unless its slot-relative state ``(x, y, θ)`` is already inside
-    the docking ball (and within ``tolerance`` of its slot, which a ball no larger than the
+    otherwise it starts docking unless its slot-relative state ``(x, y, θ)`` is already docked
+    (and within ``tolerance`` of its slot, which a ball no larger than the
     tolerance implies), else it is parked: every follower ends in its docking ball. Parked
     followers stay parked (they stand still, so nothing but measurement noise could change
     their error). Only the top-most vehicle of an off-slot subtree docks first; its children
