@@ -18,8 +18,6 @@ import argparse
 import csv
 import dataclasses
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -30,6 +28,9 @@ import numpy as np
 from formation_mpc.scenario import default_scenario
 from formation_mpc.scenario.dump import scenario_to_toml
 from formation_mpc.simulation import simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import results_text
 
 
 def final_positions(path: Path) -> tuple[float, dict[str, np.ndarray]]:
@@ -98,20 +99,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {r['slot_max']:.4f} | {r['lost']} | {'yes' if r['converged'] else 'no'} |"
             )
             print(lines[-1], flush=True)
-    src = Path(sys.modules["formation_mpc"].__file__ or "").resolve().parent
-    text = "\n".join(
-        [
-            "# `run --distributed` vs `simulate` (benchmarks/bench_distributed_match.py)",
-            "",
-            f"Default scenario, noise {'on (as shipped)' if noise else 'off'}, {args.duration:g} s,"
-            f" {args.runs} runs; Python {platform.python_version()}, {platform.machine()}, "
-            f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; package at {src}.",
-            "",
-            *lines,
-            "",
-            f"Largest final gap over the runs: {max(gaps):.4f} m.",
-            "",
-        ]
+    run = (
+        f"Default scenario, noise {'on (as shipped)' if noise else 'off'}, {args.duration:g} s, "
+        f"{args.runs} runs; "
+    )
+    body = [*lines, "", f"Largest final gap over the runs: {max(gaps):.4f} m."]
+    text = results_text(
+        "`run --distributed` vs `simulate` (benchmarks/bench_distributed_match.py)", run, body
     )
     if args.out is not None:
         args.out.write_text(text, encoding="utf-8")

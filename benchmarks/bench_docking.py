@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -28,6 +26,9 @@ from formation_mpc.scenario import default_scenario, load_scenario
 from formation_mpc.simulation import simulate
 from formation_mpc.simulation.metrics import compute_metrics
 from formation_mpc.trajectory.feedback import to_goal_frame
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import results_text
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ["default", *sorted(p.stem for p in (ROOT / "examples" / "scenarios").glob("*.toml"))]
@@ -86,18 +87,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {r['wall']:.1f} |"
             )
             print(lines[-1], flush=True)
-    src = Path(sys.modules["formation_mpc"].__file__ or "").resolve().parent
-    text = "\n".join(
-        [
-            "# Docking: where every follower ends (benchmarks/bench_docking.py)",
-            "",
-            f"Python {platform.python_version()}, {platform.machine()}, "
-            f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; package at {src}.",
-            "",
-            *lines,
-            "",
-        ]
-    )
+    title = "Docking: where every follower ends (benchmarks/bench_docking.py)"
+    text = results_text(title, "", lines)
     if args.out is not None:
         args.out.write_text(text, encoding="utf-8")
     return 0
