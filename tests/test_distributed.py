@@ -389,6 +389,45 @@ def test_sigterm_of_run_distributed_stops_every_process(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+def test_a_sigterm_while_a_process_starts_leaves_no_orphan(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A SIGTERM whose handler raises (``run --distributed``'s) that lands inside ``Popen``,
+    after the fork: the child is still registered before the handler runs, so the fleet's
+    stop reaps it (CI once found one process left after such a SIGTERM)."""
+    import formation_mpc.runtime.launch as launch
+
+    plan = FleetPlan(
+        vehicle_ids=("v",), workdir=tmp_path / "work", duration=1.0, port=free_port(),
+        prefix={COORDINATOR_NAME: [sys.executable, "-c", "import time; time.sleep(60)"]},
+    )  # fmt: skip
+    fleet = Fleet(plan, env=ENV)
+    real = subprocess.Popen
+
+    def popen_then_term(*args: Any, **kwargs: Any) -> Any:
+        proc = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)  # delivered before Popen returns
+        return proc
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        monkeypatch.setattr(launch.subprocess, "Popen", popen_then_term)
+        with pytest.raises(SystemExit) as exc:
+            fleet.start(COORDINATOR_NAME)
+        monkeypatch.undo()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert exc.value.code == 128 + signal.SIGTERM
+    assert [c.name for c in fleet.children] == [COORDINATOR_NAME]
+    pid = fleet.children[0].process.pid
+    assert _alive_with(str(plan.workdir)) == [pid]
+    assert fleet.stop() == {COORDINATOR_NAME: -signal.SIGTERM}
+    assert _alive_with(str(plan.workdir)) == []
+
+
 def test_a_full_parameter_queue_drops_superseded_messages_first() -> None:
     """Capacity 3, one sender, grouped by target (the filter keeps only the newest of each): a
     full queue drops the oldest message a newer one of its target replaces (superseded, not

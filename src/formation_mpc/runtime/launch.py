@@ -27,8 +27,10 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -129,6 +131,35 @@ class FleetPlan:
         ]  # fmt: skip
 
 
+@contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """SIGTERM and SIGINT held back while a child is spawned and registered, then handled.
+
+    A handler that raises (``run --distributed``'s SIGTERM, Ctrl-C) inside ``Popen`` (after the
+    fork) or before the child is in :attr:`Fleet.children` would leave that child running: the
+    fleet's stop could not see it (measured once in CI: one process left after a SIGTERM that
+    came as the last process started). Only the main thread can swap handlers; elsewhere this
+    is a no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    kinds = (signal.SIGTERM, signal.SIGINT)
+    old = {k: signal.signal(k, lambda signum, frame: caught.append(signum)) for k in kinds}
+    try:
+        yield
+    finally:
+        for k, handler in old.items():
+            signal.signal(k, handler)
+        for signum in caught:  # now the fleet knows the child: the old handler may raise
+            handler = old[signal.Signals(signum)]
+            if callable(handler):
+                handler(signum, None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(signum)
+
+
 @dataclass
 class _Child:
     name: str
@@ -151,12 +182,12 @@ class Fleet:
         its PID."""
         n = sum(1 for c in self.children if c.name == name)
         argv = [*self.plan.argv(name, n), *extra]
-        with (self.plan.workdir / f"{name}.log").open("ab") as log:
+        with (self.plan.workdir / f"{name}.log").open("ab") as log, _signals_deferred():
             proc = subprocess.Popen(
                 argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                 env=self.env, start_new_session=True,
             )  # fmt: skip
-        self.children.append(_Child(name, n, proc))
+            self.children.append(_Child(name, n, proc))
         return proc.pid
 
     def start_all(self) -> None:
