@@ -423,7 +423,8 @@ def test_a_sigterm_while_a_process_starts_leaves_no_orphan(
     assert exc.value.code == 128 + signal.SIGTERM
     assert [c.name for c in fleet.children] == [COORDINATOR_NAME]
     pid = fleet.children[0].process.pid
-    assert _alive_with(str(plan.workdir)) == [pid]
+    # running (after its exec: before it, the fork still shows this process's command line)
+    assert wait_for(lambda: _alive_with(str(plan.workdir)) == [pid], 30.0, poll=0.01)
     assert fleet.stop() == {COORDINATOR_NAME: -signal.SIGTERM}
     assert _alive_with(str(plan.workdir)) == []
 
