@@ -449,7 +449,7 @@ def test_a_full_parameter_queue_drops_superseded_messages_first() -> None:
     inbox.supersede(lambda m: m.target, lambda m: gone.append(m.seq))
     # targets by seq: 0 broadcast, 1 vehicle 3, 2 broadcast, 3 broadcast, 4 vehicle 5, 5 vehicle 7
     for seq, target in ((0, -1), (1, 3), (2, -1), (3, -1), (4, 5), (5, 7)):
-        inbox.put("formation/params", bytes((seq, target + 1)))
+        inbox.put("formation/fleet/params", bytes((seq, target + 1)))
     # at seq 3: 0 superseded by 2; at seq 4: 2 by 3; at seq 5 targets 3, -1, 5, 7: 1 overflows
     assert [r.message.seq for r in inbox.drain()] == [3, 4, 5]
     assert gone == [0, 2] and inbox.superseded == 2

@@ -35,13 +35,16 @@ from formation_mpc.onboard.filter import FilterSettings, ParameterFilter
 from formation_mpc.onboard.messages import ParameterMessage, decode_parameters, decode_state, encode
 from formation_mpc.onboard.modes import StateFlag
 from formation_mpc.runtime.bus import (
-    PARAMS_KEY,
     InProcessBus,
     LocalHub,
     ZenohBus,
     ZenohSettings,
+    alive_key,
+    alive_prefix,
     key_matches,
+    params_key,
     state_key,
+    state_keys,
     wait_for,
 )
 from formation_mpc.runtime.config import vehicle_config
@@ -164,24 +167,24 @@ def test_zenoh_settings_loopback_only_and_config() -> None:
 
 def test_zenoh_parameter_message_between_sessions() -> None:
     with zenoh_pair() as (a, b):
-        inbox = b.subscribe(PARAMS_KEY)
+        inbox = b.subscribe(params_key("fleet"))
         msg = _msg(7, 0)
-        assert _until_received(a, PARAMS_KEY, encode(msg), inbox), "no message within 5 s"
+        assert _until_received(a, params_key("fleet"), encode(msg), inbox), "no message within 5 s"
         got = inbox.drain()
-        assert got and all(r.key == PARAMS_KEY for r in got)
+        assert got and all(r.key == params_key("fleet") for r in got)
         assert decode_parameters(got[-1].payload) == msg
         np.testing.assert_array_equal(decode_parameters(got[-1].payload).matrix_array, 0.5)
 
 
 def test_zenoh_filter_rejects_old_seq_and_accepts_new_epoch() -> None:
     with zenoh_pair() as (a, b):
-        inbox = b.subscribe(PARAMS_KEY)
-        assert _until_received(a, PARAMS_KEY, encode(_msg(1, 0)), inbox)
+        inbox = b.subscribe(params_key("fleet"))
+        assert _until_received(a, params_key("fleet"), encode(_msg(1, 0)), inbox)
         time.sleep(0.05)
         inbox.drain()  # warm-up messages
         sent = [_msg(10, 5), _msg(10, 3), _msg(10, 5), _msg(11, 0), _msg(11, 1)]
         for m in sent:
-            a.publish(PARAMS_KEY, encode(m))
+            a.publish(params_key("fleet"), encode(m))
         got: list[Any] = []
         assert wait_for(lambda: len(got.__iadd__(inbox.drain())) >= len(sent), WAIT)
         f = ParameterFilter(FilterSettings(max_age=2.0, hold_time=2.0), vehicle=0)
@@ -193,11 +196,12 @@ def test_zenoh_filter_rejects_old_seq_and_accepts_new_epoch() -> None:
 def test_zenoh_liveliness_token_appears_and_disappears() -> None:
     port = free_port()
     with ZenohBus(ZenohSettings(listen_ports=(port,))) as watcher:
-        live = watcher.watch_alive("formation/alive/coordinator/**")
+        live = watcher.watch_alive(f"{alive_prefix('r7')}/coordinator/**")
         coord = ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,)))
         try:
-            coord.declare_alive("coordinator", "0")
-            key = "formation/alive/coordinator/0"
+            coord.declare_alive("coordinator", "0", run="r7")
+            key = "formation/r7/alive/coordinator/0"
+            assert alive_key("r7", "coordinator", "0") == key
             assert wait_for(lambda: key in live.alive(), WAIT)
         finally:
             coord.close()
@@ -210,27 +214,33 @@ def test_zenoh_liveliness_token_appears_and_disappears() -> None:
 
 
 def test_key_matching_and_in_process_bus() -> None:
-    assert key_matches("formation/vehicle/*/state", "formation/vehicle/v1/state")
-    assert not key_matches("formation/vehicle/*/state", "formation/vehicle/a/b/state")
-    assert key_matches("formation/alive/**", "formation/alive/vehicle/v1")
+    assert state_keys("fleet") == "formation/fleet/vehicle/*/state"
+    assert key_matches(state_keys("fleet"), "formation/fleet/vehicle/v1/state")
+    assert not key_matches(state_keys("fleet"), "formation/fleet/vehicle/a/b/state")
+    assert not key_matches(state_keys("fleet"), "formation/other/vehicle/v1/state")
+    assert key_matches("formation/*/alive/**", "formation/fleet/alive/vehicle/v1")
     assert key_matches("formation/**", "formation")
-    assert not key_matches("formation/params", "formation/params/x")
+    assert not key_matches("formation/fleet/params", "formation/fleet/params/x")
     hub = LocalHub()
     a, b = hub.connect(), hub.connect()
-    inbox = b.subscribe("formation/vehicle/*/state", capacity=2)
-    live = b.watch_alive("formation/alive/**")
+    inbox = b.subscribe(state_keys("fleet"), capacity=2)
+    live = b.watch_alive(f"{alive_prefix('fleet')}/**")
     a.declare_alive("vehicle", "v1")
     for i in range(3):
-        a.publish(state_key("v1"), bytes([i]))
-    a.publish(PARAMS_KEY, b"other key")
+        a.publish(state_key("fleet", "v1"), bytes([i]))
+    a.publish(params_key("fleet"), b"other key")
     assert [r.payload for r in inbox.drain()] == [b"\x01", b"\x02"]  # bounded: oldest dropped
-    assert live.alive() == {"formation/alive/vehicle/v1"}
+    assert live.alive() == {"formation/fleet/alive/vehicle/v1"}
     a.close()
     assert live.alive() == frozenset()
     with pytest.raises(InputError):
-        a.publish(PARAMS_KEY, b"")
+        a.publish(params_key("fleet"), b"")
     with pytest.raises(InputError, match="vehicle id"):
-        state_key("bad/id")
+        state_key("fleet", "bad/id")
+    for bad in ("", "a/b", "x" * 33, "run.1"):
+        with pytest.raises(InputError, match="run"):
+            params_key(bad)
+    assert params_key("x" * 32) == "formation/" + "x" * 32 + "/params"
     assert isinstance(b, InProcessBus)
 
 
@@ -444,7 +454,7 @@ def test_vehicle_draws_the_scenario_disturbances(one_laws: ModeLaws) -> None:
     node = VehicleNode(
         vehicle_config(sc, "v1"), one_laws, hub.connect(), epoch=1, clock=lambda: 0.0
     )
-    inbox = hub.connect().subscribe(state_key("v1"), capacity=1024)
+    inbox = hub.connect().subscribe(state_key("fleet", "v1"), capacity=1024)
     ticks = [node.step(0.02 * j) for j in range(400)]  # no coordinator: standing, safe mode
     sent = np.array([decode_state(r.payload).pose for r in inbox.drain()])
     true = np.array([x.pose for x in ticks])
@@ -490,14 +500,14 @@ def test_coordinator_and_vehicle_process_park_then_safe_mode(
         sys.executable, "-m", "formation_mpc.cli.runtime", "vehicle", "v1",
         "--scenario", str(scenario_file), "--cache-dir", str(law_cache),
         "--port", str(v_port), "--connect", str(c_port), "--duration", "25",
-        "--hold-time", "0.4", "--max-age", "0.3", "--report", str(report),
+        "--hold-time", "0.4", "--max-age", "0.3", "--report", str(report), "--insecure",
     ]  # fmt: skip
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         sc = single_vehicle_scenario()
         with ZenohBus(ZenohSettings(listen_ports=(c_port,))) as bus:
-            states = bus.subscribe(state_key("v1"), capacity=4096)
+            states = bus.subscribe(state_key("fleet", "v1"), capacity=4096)
             coord = Coordinator(sc, one_laws, bus)
             # the vehicle is up once its state arrives (it waits in safe mode, standing)
             assert wait_for(lambda: states.received > 0 or proc.poll() is not None, 20.0)
@@ -509,7 +519,7 @@ def test_coordinator_and_vehicle_process_park_then_safe_mode(
         assert rep.periods >= 10
         # watch the vehicle's state over a second session until it reports its safe mode
         with ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(v_port,))) as watch:
-            seen = watch.subscribe(state_key("v1"), capacity=4096)
+            seen = watch.subscribe(state_key("fleet", "v1"), capacity=4096)
 
             n_safe = [0]
 
@@ -642,7 +652,7 @@ def test_parked_vehicle_stays_parked_when_its_error_grows(law_cache: Path) -> No
     assert coord.status[0] == DockingStatus.PARKED  # in its slot when the reference arrives
     bus = hub.connect()
     pushed = StateMessage(1, 0, 0.0, 0, (0.5, 0.0, 0.0), 0.1)  # now 0.5 m off its slot
-    bus.publish(state_key("v1"), encode(pushed))
+    bus.publish(state_key("fleet", "v1"), encode(pushed))
     cmd = coord.step(coord.scheme.delta)
     assert coord.status[0] == DockingStatus.PARKED and cmd.docking == ()
 
@@ -704,7 +714,7 @@ def test_cli_report_path_checked_before_the_run(
         locked.chmod(0o700)
     # a good path passes the checks (and reaches the loading step)
     with pytest.raises(AssertionError, match="optimisation solver"):
-        cli_runtime.vehicle("v1", report=tmp_path / "r.json", duration=1.0)
+        cli_runtime.vehicle("v1", report=tmp_path / "r.json", duration=1.0, insecure=True)
 
 
 def test_run_cli_error_lines_and_exit_status(capsys: pytest.CaptureFixture[str]) -> None:

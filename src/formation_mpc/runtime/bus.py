@@ -1,10 +1,14 @@
 """A small publish/subscribe bus: an in-process implementation and one over Eclipse Zenoh.
 
-Keys (DESIGN.md "Communication"): ``formation/params`` (the coordinator's parameter messages),
-``formation/vehicle/<id>/state`` (each vehicle's pose), ``formation/vehicle/<id>/schedule``
-(its wheel schedule to the plant stand-in), ``formation/plant/<id>/pose`` (the plant's measured
-pose of vehicle ``<id>``) and liveliness tokens ``formation/alive/<role>/<id>`` (role
-``coordinator``, ``vehicle`` or ``plant``).
+Keys (DESIGN.md "Communication"), every one scoped by the **run** (its second chunk: one
+``run --distributed`` does not hear another's, and a gate rejects a key of another run):
+``formation/<run>/params`` (the coordinator's parameter messages),
+``formation/<run>/vehicle/<id>/state`` (each vehicle's pose),
+``formation/<run>/vehicle/<id>/schedule`` (its wheel schedule to the plant stand-in),
+``formation/<run>/plant/<id>/pose`` (the plant's measured pose of vehicle ``<id>``) and
+liveliness tokens ``formation/<run>/alive/<role>/<id>`` (role ``coordinator``, ``vehicle`` or
+``plant``). A run is a chunk of 1..32 letters, digits, ``_`` or ``-``; processes started by
+hand use :data:`DEFAULT_RUN` (``"fleet"``).
 
 Subscriber callbacks run on the middleware's threads and only append the raw payload and its
 receive time to a bounded :class:`Inbox` (the GIL stays free for the control loop); decoding,
@@ -33,11 +37,8 @@ from formation_mpc.errors import InputError
 from formation_mpc.runtime.zenoh_config import ZenohSettings, parse_peer
 
 __all__ = [
-    "ALIVE_PREFIX",
-    "PARAMS_KEY",
+    "DEFAULT_RUN",
     "PLANT",
-    "SCHEDULE_KEYS",
-    "STATE_KEYS",
     "Bus",
     "InProcessBus",
     "Inbox",
@@ -47,19 +48,23 @@ __all__ = [
     "ZenohBus",
     "ZenohSettings",
     "alive_key",
+    "alive_prefix",
+    "check_run",
     "key_matches",
+    "params_key",
     "parse_peer",
     "pose_key",
     "schedule_key",
+    "schedule_keys",
     "state_key",
+    "state_keys",
     "wait_for",
 ]
 
-PARAMS_KEY = "formation/params"
-STATE_KEYS = "formation/vehicle/*/state"
-SCHEDULE_KEYS = "formation/vehicle/*/schedule"
+DEFAULT_RUN = "fleet"  # the run of processes started by hand
 PLANT = "plant"  # the plant stand-in's identity (runtime.plant_node)
-ALIVE_PREFIX = "formation/alive"
+ROOT = "formation"
+MAX_RUN = 32
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
@@ -69,24 +74,52 @@ def _chunk(value: str, field: str) -> str:
     return value
 
 
-def state_key(vehicle_id: str) -> str:
-    """``formation/vehicle/<id>/state``."""
-    return f"formation/vehicle/{_chunk(vehicle_id, 'vehicle id')}/state"
+def check_run(run: str) -> str:
+    """``run`` if it is a run id: 1..32 letters, digits, ``_`` or ``-`` (else ``InputError``)."""
+    _chunk(run, "run")
+    if len(run) > MAX_RUN:
+        raise InputError("run", f"must be at most {MAX_RUN} characters, got {len(run)}")
+    return run
 
 
-def schedule_key(vehicle_id: str) -> str:
-    """``formation/vehicle/<id>/schedule``: vehicle ``<id>``'s wheel schedule to the plant."""
-    return f"formation/vehicle/{_chunk(vehicle_id, 'vehicle id')}/schedule"
+def params_key(run: str) -> str:
+    """``formation/<run>/params``: the coordinator's parameter messages."""
+    return f"{ROOT}/{check_run(run)}/params"
 
 
-def pose_key(vehicle_id: str) -> str:
-    """``formation/plant/<id>/pose``: the plant's measured pose of vehicle ``<id>``."""
-    return f"formation/plant/{_chunk(vehicle_id, 'vehicle id')}/pose"
+def state_key(run: str, vehicle_id: str) -> str:
+    """``formation/<run>/vehicle/<id>/state``."""
+    return f"{ROOT}/{check_run(run)}/vehicle/{_chunk(vehicle_id, 'vehicle id')}/state"
 
 
-def alive_key(role: str, ident: str) -> str:
-    """``formation/alive/<role>/<id>``."""
-    return f"{ALIVE_PREFIX}/{_chunk(role, 'role')}/{_chunk(ident, 'id')}"
+def state_keys(run: str) -> str:
+    """``formation/<run>/vehicle/*/state``: every vehicle's state of the run."""
+    return f"{ROOT}/{check_run(run)}/vehicle/*/state"
+
+
+def schedule_key(run: str, vehicle_id: str) -> str:
+    """``formation/<run>/vehicle/<id>/schedule``: vehicle ``<id>``'s schedule to the plant."""
+    return f"{ROOT}/{check_run(run)}/vehicle/{_chunk(vehicle_id, 'vehicle id')}/schedule"
+
+
+def schedule_keys(run: str) -> str:
+    """``formation/<run>/vehicle/*/schedule``: every vehicle's wheel schedule of the run."""
+    return f"{ROOT}/{check_run(run)}/vehicle/*/schedule"
+
+
+def pose_key(run: str, vehicle_id: str) -> str:
+    """``formation/<run>/plant/<id>/pose``: the plant's measured pose of vehicle ``<id>``."""
+    return f"{ROOT}/{check_run(run)}/plant/{_chunk(vehicle_id, 'vehicle id')}/pose"
+
+
+def alive_prefix(run: str) -> str:
+    """``formation/<run>/alive``: the liveliness tokens of the run live under it."""
+    return f"{ROOT}/{check_run(run)}/alive"
+
+
+def alive_key(run: str, role: str, ident: str) -> str:
+    """``formation/<run>/alive/<role>/<id>``."""
+    return f"{alive_prefix(run)}/{_chunk(role, 'role')}/{_chunk(ident, 'id')}"
 
 
 def key_matches(expr: str, key: str) -> bool:
@@ -269,8 +302,8 @@ class Bus(Protocol):
     ) -> Inbox:
         """An inbox that receives every payload published on keys matching ``key_expr``."""
 
-    def declare_alive(self, role: str, ident: str) -> None:
-        """Hold the liveliness token ``formation/alive/<role>/<id>`` until :meth:`close`."""
+    def declare_alive(self, role: str, ident: str, *, run: str = DEFAULT_RUN) -> None:
+        """Hold the liveliness token ``formation/<run>/alive/<role>/<id>`` until :meth:`close`."""
 
     def watch_alive(self, key_expr: str) -> LiveSet:
         """Track the liveliness tokens matching ``key_expr``."""
@@ -376,9 +409,9 @@ class InProcessBus(_BusBase):
         self.hub._subscribe(key_expr, inbox, self)
         return inbox
 
-    def declare_alive(self, role: str, ident: str) -> None:
-        """Hold ``formation/alive/<role>/<id>``."""
-        self.hub._token(alive_key(role, ident), self, True)
+    def declare_alive(self, role: str, ident: str, *, run: str = DEFAULT_RUN) -> None:
+        """Hold ``formation/<run>/alive/<role>/<id>``."""
+        self.hub._token(alive_key(run, role, ident), self, True)
 
     def watch_alive(self, key_expr: str) -> LiveSet:
         """Track tokens matching ``key_expr``."""
@@ -434,9 +467,9 @@ class ZenohBus(_BusBase):
         self._entities.append(self._session.declare_subscriber(key_expr, store))
         return inbox
 
-    def declare_alive(self, role: str, ident: str) -> None:
-        """Hold the liveliness token ``formation/alive/<role>/<id>``."""
-        token = self._session.liveliness().declare_token(alive_key(role, ident))
+    def declare_alive(self, role: str, ident: str, *, run: str = DEFAULT_RUN) -> None:
+        """Hold the liveliness token ``formation/<run>/alive/<role>/<id>``."""
+        token = self._session.liveliness().declare_token(alive_key(run, role, ident))
         self._entities.append(token)
 
     def watch_alive(self, key_expr: str) -> LiveSet:

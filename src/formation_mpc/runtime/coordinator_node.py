@@ -40,7 +40,14 @@ from formation_mpc.onboard.auth import KeyRing
 from formation_mpc.onboard.filter import judge_state
 from formation_mpc.onboard.messages import ParameterMessage, encode
 from formation_mpc.onboard.modes import DockingStatus, ParameterFlag, ReferenceMode
-from formation_mpc.runtime.bus import ALIVE_PREFIX, PARAMS_KEY, STATE_KEYS, Bus
+from formation_mpc.runtime.bus import (
+    DEFAULT_RUN,
+    Bus,
+    alive_prefix,
+    check_run,
+    params_key,
+    state_keys,
+)
 from formation_mpc.runtime.config import _check_supported
 from formation_mpc.runtime.gate import COORDINATOR, Gate
 from formation_mpc.runtime.reports import CoordinatorReport
@@ -77,7 +84,9 @@ class Coordinator:
         clock: Callable[[], float] = time.time,
         keys: KeyRing | None = None,
         resume: Mapping[str, Any] | None = None,
+        run: str = DEFAULT_RUN,
     ) -> None:
+        self.run_id = check_run(run)
         if keys is not None and keys.identity != COORDINATOR:
             raise InputError("--keys", f"keys of {keys.identity!r}, not of the coordinator")
         self.keys = keys
@@ -101,12 +110,13 @@ class Coordinator:
         self.carrier = np.full(m, -1, dtype=np.int64)  # docking ancestor of a CARRIED vehicle
         ids = scenario.tree.ids
         self.states = bus.subscribe(
-            STATE_KEYS,
+            state_keys(self.run_id),
             capacity=64,
             gate=Gate(
                 "state",
                 keys,
                 {v: i for i, v in enumerate(ids)},
+                run=self.run_id,
                 bounds=self.settings.filter,
                 clock=clock,
             ),
@@ -117,8 +127,8 @@ class Coordinator:
         self.state_rejected: dict[str, int] = {}
         self._out_rng = np.random.default_rng(self.settings.loss_seed)
         self.dropped_out = 0
-        bus.declare_alive("coordinator", "0")
-        self.vehicles_alive = bus.watch_alive(f"{ALIVE_PREFIX}/vehicle/**")
+        bus.declare_alive("coordinator", "0", run=self.run_id)
+        self.vehicles_alive = bus.watch_alive(f"{alive_prefix(self.run_id)}/vehicle/**")
         self.bad_messages = 0
         self.messages = 0
         self.scheme.reset()
@@ -226,7 +236,7 @@ class Coordinator:
                 return
             ids = self.scenario.tree.ids
             data = frame if self.keys is None else self.keys.seal(frame, ids)
-            self.bus.publish(PARAMS_KEY, data)
+            self.bus.publish(params_key(self.run_id), data)
 
         for d in cmd.docking:
             # the docking follower's sampled state relative to its goal slot: it and every

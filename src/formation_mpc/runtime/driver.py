@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from formation_mpc.onboard.auth import KeyRing
 from formation_mpc.onboard.controller import combine_wheels
 from formation_mpc.onboard.filter import judge_state
-from formation_mpc.runtime.bus import PLANT, Bus, pose_key, schedule_key
+from formation_mpc.runtime.bus import DEFAULT_RUN, PLANT, Bus, check_run, pose_key, schedule_key
 from formation_mpc.runtime.gate import Gate
 from formation_mpc.runtime.schedule import (
     MAX_SEGMENTS,
@@ -66,12 +66,15 @@ class RemotePlant:
         settings: RuntimeSettings,
         keys: KeyRing | None = None,
         clock: Callable[[], float] = time.time,
+        *,
+        run: str = DEFAULT_RUN,
     ) -> None:
+        self.run_id = check_run(run)
         self.bus, self.vehicle_id, self.index = bus, vehicle_id, index
         self.settings, self.keys, self.clock = settings, keys, clock
-        gate = Gate("pose", keys, {PLANT: index}, bounds=settings.filter, clock=clock)
-        self.inbox = bus.subscribe(pose_key(vehicle_id), gate=gate, loss=settings.loss_in)
-        self.key = schedule_key(vehicle_id)
+        gate = Gate("pose", keys, {PLANT: index}, run=run, bounds=settings.filter, clock=clock)
+        self.inbox = bus.subscribe(pose_key(run, vehicle_id), gate=gate, loss=settings.loss_in)
+        self.key = schedule_key(run, vehicle_id)
         self.meas: tuple[float, FloatArray] | None = None  # (time, measured pose)
         self.sent: deque[ScheduleMessage] = deque(maxlen=32)
         self.seq = 0

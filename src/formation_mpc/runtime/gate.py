@@ -3,9 +3,10 @@
 :class:`Gate` runs on the middleware's thread, does a bounded amount of work per payload
 (a size check, at most one HMAC, one decode) and returns ``(sender, message)`` or the reason of
 the rejection, which the :class:`~formation_mpc.runtime.bus.Inbox` counts. Order, cheapest
-first: size; the sender the key expression allows (``formation/params``: the coordinator only;
-``formation/vehicle/<id>/state`` and ``.../schedule``: vehicle ``<id>`` only;
-``formation/plant/<id>/pose``: the plant only); the message's own HMAC tag for this receiver
+first: size; the key's run (``formation/<run>/...``: a key of another run is ``wrong-run``);
+the sender the key expression allows (``formation/<run>/params``: the coordinator only;
+``formation/<run>/vehicle/<id>/state`` and ``.../schedule``: vehicle ``<id>`` only;
+``formation/<run>/plant/<id>/pose``: the plant only); the message's own HMAC tag for this receiver
 (with keys); the frame's CRC and fields; a state, schedule or pose message's vehicle column
 against the key; with keys, a newer ``(epoch, seq)`` than the sender's last queued one (a
 replayed authentic message would otherwise fill that sender's queue) that is also plausible on
@@ -34,10 +35,10 @@ from formation_mpc.onboard.messages import (
     decode_parameters,
     decode_state,
 )
-from formation_mpc.runtime.bus import PARAMS_KEY, PLANT
+from formation_mpc.runtime.bus import DEFAULT_RUN, PLANT, ROOT, check_run
 from formation_mpc.runtime.schedule import SCHEDULE_SIZE, decode_schedule
 
-__all__ = ["COORDINATOR", "KINDS", "Gate", "key_kind", "sender_of"]
+__all__ = ["COORDINATOR", "KINDS", "Gate", "key_kind", "parse_key", "sender_of"]
 
 COORDINATOR = "coordinator"
 MAX_PAYLOAD = 4096
@@ -51,22 +52,42 @@ KINDS = {  # gate kind -> frame size, decoder
 }
 
 
-def key_kind(key: str) -> tuple[str, str] | None:
-    """``(kind, the only identity allowed to publish on key)``; ``None``: not a fleet key."""
-    if key == PARAMS_KEY:
-        return "params", COORDINATOR
+def parse_key(key: str) -> tuple[str, str, str] | None:
+    """``(run, kind, the only identity allowed to publish on key)``; ``None``: not a fleet key.
+
+    The layout: ``formation/<run>/params``, ``formation/<run>/vehicle/<id>/state``,
+    ``formation/<run>/vehicle/<id>/schedule``, ``formation/<run>/plant/<id>/pose``.
+    """
     parts = key.split("/")
-    if len(parts) == 4 and parts[:2] == ["formation", "vehicle"]:
-        if parts[3] in ("state", "schedule"):
-            return parts[3], parts[2]
-    if len(parts) == 4 and parts[:2] == ["formation", "plant"] and parts[3] == "pose":
-        return "pose", PLANT
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    run = parts[1]
+    try:
+        check_run(run)
+    except InputError:
+        return None
+    rest = parts[2:]
+    if rest == ["params"]:
+        return run, "params", COORDINATOR
+    if len(rest) == 3 and rest[0] == "vehicle" and rest[2] in ("state", "schedule") and rest[1]:
+        return run, rest[2], rest[1]
+    if len(rest) == 3 and rest[0] == "plant" and rest[2] == "pose" and rest[1]:
+        return run, "pose", PLANT
     return None
 
 
-def sender_of(key: str) -> str | None:
-    """The only identity allowed to publish on ``key`` (``None``: not a fleet key)."""
-    kk = key_kind(key)
+def key_kind(key: str, run: str | None = None) -> tuple[str, str] | None:
+    """``(kind, the only identity allowed to publish on key)``; ``None``: not a fleet key (or,
+    with ``run``, a key of another run)."""
+    parsed = parse_key(key)
+    if parsed is None or (run is not None and parsed[0] != run):
+        return None
+    return parsed[1], parsed[2]
+
+
+def sender_of(key: str, run: str | None = None) -> str | None:
+    """The only identity allowed to publish on ``key`` (``None``: not a fleet key of ``run``)."""
+    kk = key_kind(key, run)
     return None if kk is None else kk[1]
 
 
@@ -77,6 +98,7 @@ class Gate:
     plant). ``keys``: this process's :class:`~formation_mpc.onboard.auth.KeyRing` (``None``: no
     authentication, loopback only). ``columns``: sender id → column, to bind a message's
     ``vehicle`` field to the key it came on (a pose gate: ``{"plant": own column}``).
+    ``run``: the run whose keys this gate takes (another run's: ``wrong-run``).
     ``bounds``: the epoch and sequence bounds (``max_age``, ``max_seq_rate``, ``seq_slack``;
     default :class:`~formation_mpc.onboard.filter.FilterSettings`), judged on ``clock`` (the
     process's wall clock, seconds since the Unix epoch).
@@ -88,12 +110,14 @@ class Gate:
         keys: KeyRing | None = None,
         columns: Mapping[str, int] | None = None,
         *,
+        run: str = DEFAULT_RUN,
         bounds: FilterSettings | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         if kind not in KINDS:
             raise InputError("kind", f"must be one of {sorted(KINDS)}, got {kind!r}")
         self.kind = kind
+        self.run = check_run(run)
         self.keys = keys
         self.columns = dict(columns or {})
         self.frame_size, self._decode = KINDS[kind]
@@ -106,10 +130,12 @@ class Gate:
         """``(sender, decoded message)`` or the reason of the rejection."""
         if len(payload) > MAX_PAYLOAD:
             return "oversize"
-        kk = key_kind(key)
-        if kk is None or kk[0] != self.kind:
+        parsed = parse_key(key)
+        if parsed is None or parsed[1] != self.kind:
             return "wrong-key"
-        sender = kk[1]
+        if parsed[0] != self.run:
+            return "wrong-run"
+        sender = parsed[2]
         frame = payload
         if self.keys is not None:
             try:

@@ -5,11 +5,11 @@ plant (:func:`formation_mpc.plant.plant_step`: exact arcs, wheel noise redrawn a
 formation instant ``jh`` while a vehicle moves, clipped to the physical limit) in wall-clock
 time, with the scenario's disturbances drawn here (the vehicles draw none), and publishes each
 vehicle's measured pose (with the scenario's measurement noise) on
-``formation/plant/<id>/pose``, tagged for that vehicle only, at every tick.
+``formation/<run>/plant/<id>/pose``, tagged for that vehicle only, at every tick.
 
 Each vehicle sends it timed wheel schedules (:mod:`formation_mpc.runtime.schedule`) on
-``formation/vehicle/<id>/schedule``. The callback gates them (vehicle ``<id>``'s tag and column,
-:class:`~formation_mpc.runtime.gate.Gate`) into one queue per vehicle; the loop judges each
+``formation/<run>/vehicle/<id>/schedule``. The callback gates them (vehicle ``<id>``'s tag and
+column, :class:`~formation_mpc.runtime.gate.Gate`) into one queue per vehicle; the loop judges each
 against its clock (:func:`~formation_mpc.runtime.schedule.judge_schedule`: a first switch more
 than ``max_age`` in the future or the past, an epoch from the future, not newer: rejected and
 counted) and applies an accepted schedule from its arrival on, every later switch at its exact
@@ -44,7 +44,7 @@ from formation_mpc.errors import InputError, NumericalError
 from formation_mpc.onboard.auth import KeyRing
 from formation_mpc.onboard.messages import StateMessage, encode
 from formation_mpc.plant import plant_step
-from formation_mpc.runtime.bus import PLANT, SCHEDULE_KEYS, Bus, pose_key
+from formation_mpc.runtime.bus import DEFAULT_RUN, PLANT, Bus, check_run, pose_key, schedule_keys
 from formation_mpc.runtime.gate import Gate
 from formation_mpc.runtime.schedule import ScheduleMessage, judge_schedule
 from formation_mpc.runtime.settings import RuntimeSettings, new_epoch
@@ -97,7 +97,9 @@ class PlantNode:
         epoch: int | None = None,
         clock: Callable[[], float] = time.time,
         initial: Mapping[str, Sequence[float]] | None = None,
+        run: str = DEFAULT_RUN,
     ) -> None:
+        self.run_id = check_run(run)
         if keys is not None and keys.identity != PLANT:
             raise InputError("--keys", f"keys of {keys.identity!r}, not {PLANT!r}")
         self.config, self.bus, self.keys, self.clock = config, bus, keys, clock
@@ -114,11 +116,11 @@ class PlantNode:
         self.epoch = new_epoch() if epoch is None else int(epoch)
         columns = {vid: i for i, vid in enumerate(self.ids)}
         self.inbox = bus.subscribe(
-            SCHEDULE_KEYS,
-            gate=Gate("schedule", keys, columns, bounds=rs.filter, clock=clock),
+            schedule_keys(run),
+            gate=Gate("schedule", keys, columns, run=run, bounds=rs.filter, clock=clock),
             loss=rs.loss_in,
         )
-        bus.declare_alive("plant", "0")
+        bus.declare_alive("plant", "0", run=run)
         self.schedules: list[ScheduleMessage | None] = [None] * m
         self.last: list[tuple[int, int] | None] = [None] * m
         self.t: list[float | None] = [None] * m
@@ -220,7 +222,7 @@ class PlantNode:
                 continue
             frame = encode(msg)
             data = frame if self.keys is None else self.keys.seal(frame, (vid,))
-            self.bus.publish(pose_key(vid), data)
+            self.bus.publish(pose_key(self.run_id, vid), data)
 
     # -- the loop ----------------------------------------------------------------------------
     def run(

@@ -44,7 +44,14 @@ from formation_mpc.onboard.filter import ParameterFilter, judge_state
 from formation_mpc.onboard.messages import ParameterMessage, StateMessage, encode
 from formation_mpc.onboard.modes import ReferenceMode, StateFlag, reference_mode
 from formation_mpc.plant import plant_step
-from formation_mpc.runtime.bus import ALIVE_PREFIX, PARAMS_KEY, Bus, state_key
+from formation_mpc.runtime.bus import (
+    DEFAULT_RUN,
+    Bus,
+    alive_prefix,
+    check_run,
+    params_key,
+    state_key,
+)
 from formation_mpc.runtime.driver import RemotePlant, send_schedule
 from formation_mpc.runtime.gate import COORDINATOR, Gate
 from formation_mpc.runtime.reports import VehicleReport, VehicleTick, vehicle_report
@@ -78,7 +85,9 @@ class VehicleNode:
         clock: Callable[[], float] = time.time,
         keys: KeyRing | None = None,
         plant: str = "local",
+        run: str = DEFAULT_RUN,
     ) -> None:
+        self.run_id = check_run(run)
         if plant not in ("local", "remote"):
             raise InputError("plant", f"must be 'local' or 'remote', got {plant!r}")
         if keys is not None and keys.identity != config.vehicle_id:
@@ -106,19 +115,20 @@ class VehicleNode:
         self.pose[2] = _rewrap(self.pose[2], self.gh)
         self.filter = ParameterFilter(self.settings.filter, vehicle=self.index)
         rs = self.settings
-        gate = Gate("params", keys, bounds=rs.filter, clock=clock)
-        self.params = bus.subscribe(PARAMS_KEY, gate=gate, loss=rs.loss_in)
+        gate = Gate("params", keys, run=run, bounds=rs.filter, clock=clock)
+        self.params = bus.subscribe(params_key(run), gate=gate, loss=rs.loss_in)
         # on overflow only the newest of a target counts (the filter keeps the newest broadcast
         # and the newest own docking message): an older one is superseded, not lost
         self._param_superseded: dict[int, list[int]] = {}  # epoch -> lo, hi, count
         self.params.supersede(lambda m: m.target, self._superseded)
         self.parent_inbox = (
             bus.subscribe(
-                state_key(config.parent_id),
+                state_key(run, config.parent_id),
                 gate=Gate(
                     "state",
                     keys,
                     {config.parent_id: config.parent},
+                    run=run,
                     bounds=rs.filter,
                     clock=clock,
                 ),
@@ -132,8 +142,8 @@ class VehicleNode:
         self.sent = self.dropped_out = 0
         self.state_rejected: dict[str, int] = {}
         self.max_periods = rs.filter.max_periods(config.controller.delta)
-        bus.declare_alive("vehicle", config.vehicle_id)
-        self.coordinators = bus.watch_alive(f"{ALIVE_PREFIX}/coordinator/**")
+        bus.declare_alive("vehicle", config.vehicle_id, run=run)
+        self.coordinators = bus.watch_alive(f"{alive_prefix(run)}/coordinator/**")
         self.parent_state: StateMessage | None = None
         self.t: float | None = None
         self.traj = np.zeros(2)
@@ -169,7 +179,7 @@ class VehicleNode:
         # the plant stand-in's process instead of the plant here (runtime.driver): it draws the
         # disturbances, this vehicle sends its wheel schedules and uses the measured poses
         self.remote = (
-            RemotePlant(bus, self.vehicle_id, self.index, self.settings, keys, clock)
+            RemotePlant(bus, self.vehicle_id, self.index, self.settings, keys, clock, run=run)
             if plant == "remote"
             else None
         )
@@ -463,7 +473,7 @@ class VehicleNode:
             self.dropped_out += 1
             return
         data = frame if self.keys is None else self.keys.seal(frame, self.receivers)
-        self.bus.publish(state_key(self.vehicle_id), data)
+        self.bus.publish(state_key(self.run_id, self.vehicle_id), data)
 
     @property
     def ticks(self) -> tuple[VehicleTick, ...]:
