@@ -28,6 +28,7 @@ from formation_mpc.formation.laws import ModeLaws, compile_mode_laws
 from formation_mpc.onboard.auth import KeyRing, load_keyring
 from formation_mpc.onboard.messages import StateMessage, encode
 from formation_mpc.runtime.bus import (
+    DEFAULT_RUN,
     PLANT,
     LocalHub,
     ZenohBus,
@@ -74,6 +75,16 @@ def keydir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("keys") / "fleet"
     init_keys(d, list(IDS))
     return d
+
+
+def sk(vehicle_id: str) -> str:
+    """Vehicle ``vehicle_id``'s schedule key in the default run."""
+    return schedule_key(DEFAULT_RUN, vehicle_id)
+
+
+def pk(vehicle_id: str) -> str:
+    """The plant's pose key of ``vehicle_id`` in the default run."""
+    return pose_key(DEFAULT_RUN, vehicle_id)
 
 
 def schedule(
@@ -154,7 +165,7 @@ def test_plant_switches_at_the_schedule_instants_whatever_its_wake_times() -> No
         plant = plant_at(clock, hub)
         plant.step(100.0)
         sched = schedule([100.0, 100.013, 100.05], [(0.5, 0.5), (0.3, -0.3), (0.0, 0.0)])
-        hub.connect().publish(schedule_key("fleet", "v1"), encode_schedule(sched))
+        hub.connect().publish(sk("v1"), encode_schedule(sched))
         for w in wakes:
             clock.t = 100.0 + w
             plant.step(clock.t)
@@ -177,13 +188,11 @@ def test_a_schedule_applies_from_its_arrival_and_replaces_the_last() -> None:
     plant.step(50.0)
     tx = hub.connect()
     clock.t = 50.005
-    tx.publish(schedule_key("fleet", "v1"), encode_schedule(schedule([50.0, 50.2], [(0.5, 0.5), (0, 0)])))
+    tx.publish(sk("v1"), encode_schedule(schedule([50.0, 50.2], [(0.5, 0.5), (0, 0)])))
     clock.t = 50.02
     plant.step(clock.t)
     np.testing.assert_allclose(plant.poses[0, 0], 0.015, atol=1e-12)  # v = 1 m/s for 15 ms
-    tx.publish(
-        schedule_key("fleet", "v1"), encode_schedule(schedule([50.02, 50.2], [(0.25, 0.25), (0, 0)], seq=1))
-    )
+    tx.publish(sk("v1"), encode_schedule(schedule([50.02, 50.2], [(0.25, 0.25), (0, 0)], seq=1)))
     clock.t = 50.04
     plant.step(clock.t)
     np.testing.assert_allclose(plant.poses[0, 0], 0.015 + 0.5 * 0.02, atol=1e-12)
@@ -202,7 +211,7 @@ def test_a_relative_schedule_keeps_its_durations_from_its_arrival() -> None:
             wheels=((0.5, 0.5), (0.0, 0.0)), flags=flags,
         )  # fmt: skip
         clock.t = 50.005
-        hub.connect().publish(schedule_key("fleet", "v1"), encode_schedule(msg))
+        hub.connect().publish(sk("v1"), encode_schedule(msg))
         clock.t = 50.1
         plant.step(clock.t)
         np.testing.assert_allclose(plant.poses[:, 0], [want, 0.0, 0.0], atol=1e-12)
@@ -232,14 +241,14 @@ def test_forged_replayed_and_out_of_window_schedules_rejected(keydir: Path) -> N
         return ring.seal(encode_schedule(msg), (PLANT,))
 
     good = sealed(v1, schedule([100.0, 100.1], [(0.25, 0.25), (0.0, 0.0)], epoch=5))
-    tx.publish(schedule_key("fleet", "v1"), good)
+    tx.publish(sk("v1"), good)
     attacks = [
-        (schedule_key("fleet", "v1"), encode_schedule(schedule([100.0, 100.5], drive, seq=9))),
-        (schedule_key("fleet", "v1"), sealed(_forger(keydir, "v1"), schedule([100.0, 100.5], drive, seq=9))),
-        (schedule_key("fleet", "v1"), sealed(v2, schedule([100.0, 100.5], drive, seq=9))),  # v2 as v1
-        (schedule_key("fleet", "v2"), sealed(v2, schedule([100.0, 100.5], drive, seq=9))),  # v1's column
-        (schedule_key("fleet", "v1"), good),  # verbatim replay
-        (schedule_key("fleet", "v2"), b"\x00" * 5000),
+        (sk("v1"), encode_schedule(schedule([100.0, 100.5], drive, seq=9))),
+        (sk("v1"), sealed(_forger(keydir, "v1"), schedule([100.0, 100.5], drive, seq=9))),
+        (sk("v1"), sealed(v2, schedule([100.0, 100.5], drive, seq=9))),  # v2 as v1
+        (sk("v2"), sealed(v2, schedule([100.0, 100.5], drive, seq=9))),  # v1's column
+        (sk("v1"), good),  # verbatim replay
+        (sk("v2"), b"\x00" * 5000),
     ]
     for key, payload in attacks:
         tx.publish(key, payload)
@@ -248,7 +257,7 @@ def test_forged_replayed_and_out_of_window_schedules_rejected(keydir: Path) -> N
         schedule([99.0, 99.5], drive, seq=11, epoch=5),  # too old
     ]
     for msg in window:
-        tx.publish(schedule_key("fleet", "v1"), sealed(v1, msg))
+        tx.publish(sk("v1"), sealed(v1, msg))
     clock.t = 100.2
     plant.step(clock.t)
     rep = plant.report()
@@ -262,7 +271,7 @@ def test_forged_replayed_and_out_of_window_schedules_rejected(keydir: Path) -> N
     np.testing.assert_allclose(plant.poses[:, 0], [0.05, 0.0, 0.0], atol=1e-12)
     np.testing.assert_array_equal(plant.poses[:, 1], 0.0)
     # and the genuine stream goes on (nothing poisoned): v1's next schedule is applied
-    tx.publish(schedule_key("fleet", "v1"), sealed(v1, schedule([100.2, 100.3], drive, seq=12, epoch=5)))
+    tx.publish(sk("v1"), sealed(v1, schedule([100.2, 100.3], drive, seq=12, epoch=5)))
     clock.t = 100.25
     plant.step(clock.t)
     np.testing.assert_allclose(plant.poses[0, 0], 0.05 + 2.0 * 0.05, atol=1e-12)
@@ -278,11 +287,11 @@ def test_without_keys_old_seqs_and_future_epochs_do_not_poison_the_plant() -> No
     tx = hub.connect()
     for seq, epoch in ((3, 1), (2, 1), (3, 1), (9, 2**63)):
         msg = schedule([100.0, 100.1], [(0.5, 0.5), (0.0, 0.0)], seq=seq, epoch=epoch)
-        tx.publish(schedule_key("fleet", "v1"), encode_schedule(msg))
+        tx.publish(sk("v1"), encode_schedule(msg))
     clock.t = 100.02
     plant.step(clock.t)
     msg = schedule([100.02, 100.1], [(0.25, 0.25), (0.0, 0.0)], seq=4)
-    tx.publish(schedule_key("fleet", "v1"), encode_schedule(msg))
+    tx.publish(sk("v1"), encode_schedule(msg))
     clock.t = 100.04
     plant.step(clock.t)
     assert plant.report()["rejected"] == {"not-newer": 2, "epoch-from-future": 1}
@@ -304,7 +313,7 @@ def test_forged_replayed_and_out_of_window_poses_rejected(keydir: Path) -> None:
         )
 
     good = plant_ring.seal(pose(100.0, 1.0), ("v1",))
-    tx.publish(pose_key("fleet", "v1"), good)
+    tx.publish(pk("v1"), good)
     for payload in (
         pose(100.0, 9.0, seq=5),  # an outsider: no tag
         _forger(keydir, PLANT).seal(pose(100.0, 9.0, seq=5), ("v1",)),  # made-up keys
@@ -312,9 +321,9 @@ def test_forged_replayed_and_out_of_window_poses_rejected(keydir: Path) -> None:
         plant_ring.seal(pose(100.0, 9.0, vehicle=1, seq=5), ("v1",)),  # v2's pose on v1's key
         good,  # replay
     ):
-        tx.publish(pose_key("fleet", "v1"), payload)
-    tx.publish(pose_key("fleet", "v1"), plant_ring.seal(pose(101.0, 9.0, seq=6), ("v1",)))  # future
-    tx.publish(pose_key("fleet", "v1"), plant_ring.seal(pose(99.0, 9.0, seq=7), ("v1",)))  # too old
+        tx.publish(pk("v1"), payload)
+    tx.publish(pk("v1"), plant_ring.seal(pose(101.0, 9.0, seq=6), ("v1",)))  # future
+    tx.publish(pk("v1"), plant_ring.seal(pose(99.0, 9.0, seq=7), ("v1",)))  # too old
     link.update()
     counts = link.counters(epoch=1)
     assert counts["pose_gate_rejected"] == {
@@ -338,7 +347,7 @@ def test_flood_of_50000_junk_schedules_loses_no_genuine_schedule(keydir: Path) -
         ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,))) as good,
         ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,))) as bad,
     ):
-        key = schedule_key("fleet", "v1")
+        key = sk("v1")
         inbox = rx.subscribe(key, gate=Gate("schedule", plant, {"v1": 0, "v2": 1}))
         epoch = time.time_ns() // 1_000_000
 
@@ -380,8 +389,8 @@ def test_tls_and_access_control_stop_forged_schedules_and_poses(keydir: Path) ->
         poses = v1.subscribe("formation/fleet/plant/**", capacity=1000)
 
         def genuine_arrives() -> bool:  # the links are up (warm-up payloads, not counted)
-            v1.publish(schedule_key("fleet", "v1"), b"warm-up")
-            p.publish(pose_key("fleet", "v1"), b"warm-up")
+            v1.publish(sk("v1"), b"warm-up")
+            p.publish(pk("v1"), b"warm-up")
             return schedules.wait(0.05) and poses.wait(0.05)
 
         assert wait_for(genuine_arrives, 10.0, poll=0.0)
@@ -390,10 +399,10 @@ def test_tls_and_access_control_stop_forged_schedules_and_poses(keydir: Path) ->
         genuine = [f"genuine-{i}".encode() for i in range(20)]
         for g in genuine:
             for bus in (v2, out):
-                bus.publish(schedule_key("fleet", "v1"), b"forged")
-                bus.publish(pose_key("fleet", "v1"), b"forged")
-            v1.publish(schedule_key("fleet", "v1"), g)
-            p.publish(pose_key("fleet", "v1"), g)
+                bus.publish(sk("v1"), b"forged")
+                bus.publish(pk("v1"), b"forged")
+            v1.publish(sk("v1"), g)
+            p.publish(pk("v1"), g)
             time.sleep(0.02)
         time.sleep(0.3)
         for inbox in (schedules, poses):
@@ -634,7 +643,7 @@ def test_the_plant_checkpoint_is_the_truth_across_its_restart(tmp_path: Path) ->
     plant = plant_at(clock, hub)
     plant.step(10.0)
     msg = schedule([10.0, 10.3], [(0.5, 0.5), (0.0, 0.0)])
-    hub.connect().publish(schedule_key("fleet", "v1"), encode_schedule(msg))
+    hub.connect().publish(sk("v1"), encode_schedule(msg))
 
     def sleep(dt: float) -> None:
         clock.t += dt
@@ -704,8 +713,8 @@ def test_plant_process_with_keys_under_attack_exits_on_sigterm(
             for v in IDS
         ]
         with peers[0] as b1, peers[1] as b2:
-            poses = b1.subscribe(pose_key("fleet", "v1"), gate=Gate("pose", v1, {PLANT: 0}))
-            poses2 = b2.subscribe(pose_key("fleet", "v2"), gate=Gate("pose", v2, {PLANT: 1}))
+            poses = b1.subscribe(pk("v1"), gate=Gate("pose", v1, {PLANT: 0}))
+            poses2 = b2.subscribe(pk("v2"), gate=Gate("pose", v2, {PLANT: 1}))
 
             def linked() -> bool:  # both peers hear the plant (their links are up)
                 return (poses.received > 0 and poses2.received > 0) or proc.poll() is not None
@@ -719,17 +728,17 @@ def test_plant_process_with_keys_under_attack_exits_on_sigterm(
                     schedule([now, now + 0.05], [(0.25, 0.25), (0.0, 0.0)], seq=2 * k, epoch=5),
                     flags=RELATIVE,
                 )
-                b1.publish(schedule_key("fleet", "v1"), v1.seal(encode_schedule(ok), (PLANT,)))
+                b1.publish(sk("v1"), v1.seal(encode_schedule(ok), (PLANT,)))
                 genuine += 1
                 bad = schedule([now, now + 0.5], drive, seq=2 * k + 1, epoch=5)
-                b2.publish(schedule_key("fleet", "v1"), v2.seal(encode_schedule(bad), (PLANT,)))  # ACL
+                b2.publish(sk("v1"), v2.seal(encode_schedule(bad), (PLANT,)))  # ACL
                 forged = schedule([now, now + 0.5], drive, seq=k, vehicle=0, epoch=6)
-                b2.publish(schedule_key("fleet", "v2"), v2.seal(encode_schedule(forged), (PLANT,)))
+                b2.publish(sk("v2"), v2.seal(encode_schedule(forged), (PLANT,)))
                 time.sleep(0.06)
             now = time.time()
             for seq, t0 in ((100, now + 1.0), (101, now - 1.0)):  # v1's own, out of window
                 msg = schedule([t0, t0 + 0.5], drive, seq=seq, epoch=5)
-                b1.publish(schedule_key("fleet", "v1"), v1.seal(encode_schedule(msg), (PLANT,)))
+                b1.publish(sk("v1"), v1.seal(encode_schedule(msg), (PLANT,)))
             time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=1.0)  # the issue's bound: exit on SIGTERM within 1 s
