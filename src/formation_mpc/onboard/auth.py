@@ -39,6 +39,7 @@ __all__ = [
     "TAG_SIZE",
     "AuthError",
     "KeyRing",
+    "check_private",
     "load_keyring",
     "trailer_size",
 ]
@@ -49,6 +50,7 @@ KEY_FILE = "auth.json"
 _HEAD = struct.Struct("<4sHH")
 _ENTRY = struct.Struct(f"<H{TAG_SIZE}s")
 _MAX_TAGS = 1024
+KEY_BYTES = 32
 
 
 def trailer_size(n_tags: int) -> int:
@@ -136,37 +138,76 @@ class KeyRing:
         raise AuthError("no-tag")
 
 
-def _hex_table(doc: object, field: str) -> dict[str, bytes]:
+def check_private(path: Path, directory: bool = False) -> None:
+    """Refuse a secret file (or a directory of secrets) that group or others may read."""
+    if os.name != "posix":
+        return
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        want = "700" if directory else "600"
+        raise InputError(
+            "--keys", f"{path} is readable by others (mode {mode:04o}): chmod {want} {path}"
+        )
+
+
+def _hex_table(doc: object, field: str, path: Path, peers: Iterable[str]) -> dict[str, bytes]:
+    """``{peer: key}``: one 32-byte hex key for every other identity, nothing else."""
     if not isinstance(doc, dict):
-        raise InputError(field, "must be a table of hex keys")
-    try:
-        return {str(k): bytes.fromhex(str(v)) for k, v in doc.items()}
-    except ValueError:
-        raise InputError(field, "keys must be hexadecimal") from None
+        raise InputError(field, f"{path}: must be a table of hex keys")
+    want = set(peers)
+    if set(doc) != want:
+        missing, extra = sorted(want - set(doc)), sorted(set(doc) - want)
+        raise InputError(
+            field, f"{path}: keys for {sorted(want)} expected (missing {missing}, unknown {extra})"
+        )
+    out: dict[str, bytes] = {}
+    for peer, value in doc.items():
+        try:
+            key = bytes.fromhex(str(value))
+        except ValueError:
+            raise InputError(f"{field}.{peer}", f"{path}: not hexadecimal") from None
+        if len(key) != KEY_BYTES:
+            raise InputError(
+                f"{field}.{peer}",
+                f"{path}: {len(key)} bytes, expected {KEY_BYTES} (truncated? copy the key "
+                "file again or run formation-mpc keys rotate)",
+            )
+        out[str(peer)] = key
+    return out
 
 
 def load_keyring(directory: Path, identity: str) -> KeyRing:
-    """``DIR/<identity>/auth.json`` as written by ``formation-mpc keys init`` (mode 0600)."""
+    """``DIR/<identity>/auth.json`` as written by ``formation-mpc keys init``, checked.
+
+    Refused with one line: a missing file; the file or the identity's directory readable by
+    group or others (0600, 0700 wanted); a file of another identity; a key that is not 32
+    bytes of hex, missing or for an unknown peer (the field is named, e.g. ``keys.send.v2``).
+    """
     path = Path(directory) / identity / KEY_FILE
     if not path.is_file():
         raise InputError("--keys", f"{path} not found (run: formation-mpc keys init DIR)")
-    if os.name == "posix" and path.stat().st_mode & 0o077:
-        raise InputError("--keys", f"{path} is readable by others (chmod 600)")
+    check_private(path.parent, directory=True)
+    check_private(path)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError("--keys", f"{path}: {exc}") from None
     if not isinstance(doc, dict) or doc.get("version") != 1:
         raise InputError("--keys", f"{path}: not a version-1 key file")
     ids = doc.get("identities")
     if not isinstance(ids, list) or not all(isinstance(v, str) for v in ids):
-        raise InputError("keys.identities", "must be a list of names")
+        raise InputError("keys.identities", f"{path}: must be a list of names")
     if doc.get("identity") != identity:
-        raise InputError("keys.identity", f"{path} belongs to {doc.get('identity')!r}")
+        raise InputError(
+            "keys.identity", f"{path} belongs to {doc.get('identity')!r}, not to {identity!r}"
+        )
+    if identity not in ids or len(set(ids)) != len(ids):
+        raise InputError("keys.identities", f"{path}: {identity!r} not listed once in {ids}")
+    peers = [i for i in ids if i != identity]
     return KeyRing(
         fleet=str(doc.get("fleet", "")),
-        identity=str(doc.get("identity")),
+        identity=identity,
         identities=tuple(ids),
-        send=_hex_table(doc.get("send"), "keys.send"),
-        receive=_hex_table(doc.get("receive"), "keys.receive"),
+        send=_hex_table(doc.get("send"), "keys.send", path, peers),
+        receive=_hex_table(doc.get("receive"), "keys.receive", path, peers),
     )
