@@ -61,6 +61,90 @@ class TlsFiles:
     private_key: Path
 
 
+_CN_OID = bytes.fromhex("0603550403")  # 2.5.4.3, commonName
+_ECDSA_SHA256 = bytes.fromhex("06082a8648ce3d040302")  # 1.2.840.10045.4.3.2
+
+
+def _tlv(data: bytes, i: int) -> tuple[int, int, int]:
+    """DER at ``data[i]``: (tag, start of the value, end of the value)."""
+    tag, n = data[i], data[i + 1]
+    j = i + 2
+    if n & 0x80:
+        k = n & 0x7F
+        n = int.from_bytes(data[j : j + k], "big")
+        j += k
+    if j + n > len(data):
+        raise ValueError("truncated DER")
+    return tag, j, j + n
+
+
+def _children(data: bytes, start: int, end: int) -> list[tuple[int, int, int, int]]:
+    """(tag, value start, value end, element start) of every element in a constructed value."""
+    out, i = [], start
+    while i < end:
+        tag, a, b = _tlv(data, i)
+        out.append((tag, a, b, i))
+        i = b
+    return out
+
+
+@dataclass(frozen=True)
+class _Cert:
+    """The fields of an X.509 certificate the start-up checks need (read with a small DER
+    walker: :mod:`cryptography.x509` alone costs ~30 ms to import, the budget is 50 ms)."""
+
+    tbs: bytes
+    algorithm: bytes
+    signature: bytes
+    issuer: bytes
+    subject: bytes
+    common_name: str | None
+    not_before: dt.datetime
+    not_after: dt.datetime
+    spki: bytes
+
+
+def _time(data: bytes, tag: int, a: int, b: int) -> dt.datetime:
+    text = data[a:b].decode("ascii")
+    fmt = "%y%m%d%H%M%SZ" if tag == 0x17 else "%Y%m%d%H%M%SZ"
+    return dt.datetime.strptime(text, fmt).replace(tzinfo=dt.UTC)
+
+
+def _read_cert(path: Path) -> _Cert:
+    import base64
+
+    text = path.read_text(encoding="ascii", errors="replace")
+    try:
+        body = text.split("-----BEGIN CERTIFICATE-----", 1)[1].split("-----END CERTIFICATE", 1)[0]
+        der = base64.b64decode("".join(body.split()), validate=True)
+        _, a, b = _tlv(der, 0)
+        (_, ta, tb, t0), (_, aa, ab, _), (_, sa, sb, _) = _children(der, a, b)[:3]
+        tbs = _children(der, ta, tb)
+        if tbs[0][0] == 0xA0:  # [0] version
+            tbs = tbs[1:]
+        issuer, validity, subject, spki = tbs[2], tbs[3], tbs[4], tbs[5]
+        cn = None
+        for _, ra, rb, _ in _children(der, subject[1], subject[2]):  # RDN sets
+            for _, xa, xb, _ in _children(der, ra, rb):  # AttributeTypeAndValue
+                oid, value = _children(der, xa, xb)[:2]
+                if der[oid[3] : oid[2]] == _CN_OID:
+                    cn = der[value[1] : value[2]].decode("utf-8")
+        nb, na = _children(der, validity[1], validity[2])[:2]
+        return _Cert(
+            tbs=der[t0:tb],
+            algorithm=der[aa:ab],
+            signature=der[sa + 1 : sb],  # BIT STRING: skip the unused-bits byte
+            issuer=der[issuer[3] : issuer[2]],
+            subject=der[subject[3] : subject[2]],
+            common_name=cn,
+            not_before=_time(der, nb[0], nb[1], nb[2]),
+            not_after=_time(der, na[0], na[1], na[2]),
+            spki=der[spki[3] : spki[2]],
+        )
+    except (IndexError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError("--keys", f"{path}: not a PEM certificate ({exc})") from None
+
+
 def tls_files(directory: Path, identity: str) -> TlsFiles:
     """The identity's TLS files in a keys directory, checked before any link is made.
 
@@ -69,11 +153,9 @@ def tls_files(directory: Path, identity: str) -> TlsFiles:
     certificate whose CN is not ``identity``, that ``ca.pem`` did not sign or that is outside
     its validity; a private key that is not the certificate's.
     """
-    from cryptography import x509
     from cryptography.exceptions import InvalidSignature
-    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
 
     d = Path(directory)
     files = TlsFiles(d / "ca.pem", d / identity / "cert.pem", d / identity / "key.pem")
@@ -88,40 +170,36 @@ def tls_files(directory: Path, identity: str) -> TlsFiles:
         )
     check_private(d / identity, directory=True)
     check_private(files.private_key)
-    try:
-        ca = x509.load_pem_x509_certificate(files.ca.read_bytes())
-        cert = x509.load_pem_x509_certificate(files.certificate.read_bytes())
-    except ValueError as exc:
-        raise InputError(
-            "--keys", f"{files.certificate} or {files.ca}: not a PEM certificate: {exc}"
-        ) from None
-    cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
-    cn = str(cns[0].value) if cns else None
-    if cn != identity:
-        raise InputError(
-            "--keys", f"{files.certificate} is the certificate of {cn!r}, not of {identity!r}"
-        )
-    try:
-        cert.verify_directly_issued_by(ca)
-    except (ValueError, TypeError, InvalidSignature):
-        raise InputError("--keys", f"{files.certificate} is not signed by {files.ca}") from None
-    now = dt.datetime.now(dt.UTC)
-    if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+    ca, cert = _read_cert(files.ca), _read_cert(files.certificate)
+    if cert.common_name != identity:
         raise InputError(
             "--keys",
-            f"{files.certificate} is valid from {cert.not_valid_before_utc:%Y-%m-%d} to "
-            f"{cert.not_valid_after_utc:%Y-%m-%d} (now {now:%Y-%m-%d}): "
+            f"{files.certificate} is the certificate of {cert.common_name!r}, not of {identity!r}",
+        )
+    unsigned = InputError("--keys", f"{files.certificate} is not signed by {files.ca}")
+    if cert.issuer != ca.subject or _ECDSA_SHA256 not in cert.algorithm:
+        raise unsigned
+    try:
+        ca_key = serialization.load_der_public_key(ca.spki)
+        if not isinstance(ca_key, ec.EllipticCurvePublicKey):
+            raise unsigned
+        ca_key.verify(cert.signature, cert.tbs, ec.ECDSA(hashes.SHA256()))
+    except (ValueError, InvalidSignature):
+        raise unsigned from None
+    now = dt.datetime.now(dt.UTC)
+    if not cert.not_before <= now <= cert.not_after:
+        raise InputError(
+            "--keys",
+            f"{files.certificate} is valid from {cert.not_before:%Y-%m-%d} to "
+            f"{cert.not_after:%Y-%m-%d} (now {now:%Y-%m-%d}): "
             "formation-mpc keys rotate DIR --certificates",
         )
     try:
         key = serialization.load_pem_private_key(files.private_key.read_bytes(), None)
     except (ValueError, TypeError) as exc:
         raise InputError("--keys", f"{files.private_key}: not a PEM private key: {exc}") from None
-    raw = serialization.PublicFormat.SubjectPublicKeyInfo
-    pem = serialization.Encoding.DER
-    if not isinstance(key, ec.EllipticCurvePrivateKey) or key.public_key().public_bytes(
-        pem, raw
-    ) != cert.public_key().public_bytes(pem, raw):
+    spki = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
+    if key.public_key().public_bytes(*spki) != cert.spki:
         raise InputError(
             "--keys", f"{files.private_key} does not belong to {files.certificate} (swapped keys?)"
         )
