@@ -89,7 +89,7 @@ def test_keys_init_layout_and_permissions(keydir: Path) -> None:
         for name in ("auth.json", "key.pem"):
             assert (keydir / ident / name).stat().st_mode & 0o777 == 0o600
         assert (keydir / ident / "cert.pem").is_file()
-    assert (keydir / "ca-key.pem").stat().st_mode & 0o777 == 0o600
+    assert not (keydir / "ca-key.pem").exists()  # no CA key kept (tests/test_keys.py)
     doc = json.loads((keydir / "v1" / "auth.json").read_text())
     assert sorted(doc["send"]) == ["coordinator", "plant", "v2"] == sorted(doc["receive"])
     assert json.loads((keydir / "fleet.json").read_text())["identities"] == [*IDS, "plant"]
@@ -262,41 +262,7 @@ def test_per_sender_inbox_keeps_every_genuine_message() -> None:
 # over Zenoh: TLS with mutual authentication, access control, the flood
 
 
-def test_tls_mtls_and_access_control_stop_outsiders_and_forging_vehicles(keydir: Path) -> None:
-    acl = access_control(IDS)
-    port = free_port()
-
-    def peer(ident: str | None) -> ZenohBus:
-        if ident is None:  # an outsider: plain TCP, no certificate
-            return ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,)))
-        tls = tls_files(keydir, ident)
-        lp = (port,) if ident == "coordinator" else (0,)
-        cp = () if ident == "coordinator" else (port,)
-        return ZenohBus(ZenohSettings(listen_ports=lp, connect_ports=cp, tls=tls, acl=acl))
-
-    with peer("coordinator") as c, peer("v1") as v1, peer("v2") as v2, peer(None) as out:
-        inbox = v1.subscribe(PARAMS_KEY, capacity=1000)
-        live = v1.watch_alive("formation/alive/**")
-        v2.declare_alive("coordinator", "0")  # v2 forging the coordinator's token
-        out.declare_alive("vehicle", "v1")
-        v2.declare_alive("vehicle", "v2")  # its own: allowed
-
-        def genuine_arrives() -> bool:
-            c.publish(PARAMS_KEY, b"genuine")
-            return inbox.wait(0.05)
-
-        assert wait_for(genuine_arrives, 10.0, poll=0.0)
-        inbox.drain()
-        for _ in range(20):
-            v2.publish(PARAMS_KEY, b"forged-by-v2")  # ACL: only the coordinator's CN
-            out.publish(PARAMS_KEY, b"forged-by-outsider")  # no TLS link at all
-            c.publish(PARAMS_KEY, b"genuine")
-            time.sleep(0.02)
-        assert wait_for(lambda: inbox.received >= 21, 5.0)
-        time.sleep(0.3)
-        got = [r.payload for r in inbox.drain()]
-        assert got.count(b"genuine") == 20 and len(got) == 20
-        assert live.alive() == frozenset({"formation/alive/vehicle/v2"})
+# TLS + mTLS + the access control table (default deny) over real sessions: tests/test_acl.py
 
 
 def flood(
