@@ -4,12 +4,14 @@
         [--duration 15] [--out benchmarks/RESULTS_distributed.md]
 
 Each run starts ``formation-mpc run --distributed`` on loopback (the coordinator, one process per
-vehicle and the plant stand-in; no keys) for ``--duration`` seconds and compares every
+vehicle and the plant stand-in; keyed, as by default: its own fleet keys per run, TLS + mTLS +
+access control + tags) for ``--duration`` seconds and compares every
 vehicle's recorded final position with the in-process ``simulate`` of the same scenario and
 duration. With noise (the default scenario as shipped) each side draws its own samples, so the
 gap includes the noise's effect; ``--no-noise`` makes both sides deterministic (the setting of
 ``tests/test_distributed.py::test_run_distributed_matches_the_simulation``). Also reported: the
-largest distance from the goal slot in the distributed run, messages lost, convergence.
+largest distance from the goal slot in the distributed run, messages lost, messages rejected
+(every reason: a clean run must show 0), convergence.
 """
 
 from __future__ import annotations
@@ -68,6 +70,9 @@ def one_run(scenario: Path, duration: float, noise: bool, work: Path) -> dict[st
         "gap_min": min(gaps),
         "slot_max": max(off),
         "lost": int(metrics["messages_lost"]),
+        "rejected": int(sum(metrics["messages_rejected"].values())),
+        "reasons": ",".join(sorted(metrics["messages_rejected"])) or "-",
+        "secure": bool(metrics["secure"]),
         "converged": bool(metrics["converged"]),
     }
 
@@ -82,8 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     noise = not args.no_noise
     lines = [
         "| run | recorded until [s] | final gap to simulate, min / max [m] "
-        "| distributed: farthest from its slot [m] | messages lost | converged |",
-        "|---|---|---|---|---|---|",
+        "| distributed: farthest from its slot [m] | messages lost | rejected (reasons) "
+        "| keyed | converged |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     gaps: list[float] = []
     with tempfile.TemporaryDirectory(prefix="fmpc-match-") as tmp:
@@ -96,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
             gaps.append(float(r["gap_max"]))  # type: ignore[arg-type]
             lines.append(
                 f"| {k + 1} | {r['t_end']:.2f} | {r['gap_min']:.4f} / {r['gap_max']:.4f} "
-                f"| {r['slot_max']:.4f} | {r['lost']} | {'yes' if r['converged'] else 'no'} |"
+                f"| {r['slot_max']:.4f} | {r['lost']} | {r['rejected']} ({r['reasons']}) "
+                f"| {'yes' if r['secure'] else 'no'} | {'yes' if r['converged'] else 'no'} |"
             )
             print(lines[-1], flush=True)
     run = (

@@ -19,17 +19,20 @@ from formation_mpc.cli._options import NoNoiseOpt
 from formation_mpc.cli.runtime import (
     ConnectOpt,
     DurationOpt,
+    InsecureOpt,
     JsonOpt,
     KeysOpt,
     ListenOpt,
     LossOpt,
     ReportOpt,
+    RunOpt,
     ScenarioOpt,
     _emit,
     _port,
     _ports,
     _positive,
     _read_json,
+    _run_id,
     _session_open,
     _stop_on_signal,
     _writable,
@@ -59,6 +62,8 @@ def plant(
         typer.Option("--trace", help="Append one line 't x y theta ...' per tick here."),
     ] = None,
     no_noise: NoNoiseOpt = False,
+    insecure: InsecureOpt = False,
+    run: RunOpt = "fleet",
 ) -> None:
     """Run the plant stand-in: every vehicle's exact plant at wall-clock time (the robots)."""
     from formation_mpc.errors import InputError
@@ -74,18 +79,19 @@ def plant(
     _writable("--report", report)
     _writable("--state-file", state_file)
     _writable("--trace", trace)
+    _run_id(run)
     saved = _read_json("--state-file", state_file)
     if saved is not None and not (isinstance(saved, dict) and isinstance(saved.get("poses"), dict)):
         raise InputError("--state-file", f"{state_file}: expected {{'poses': {{id: pose}}}}")
     sc = default_scenario() if scenario is None else load_scenario(scenario)
     config = plant_config(sc, no_noise)
     rs = RuntimeSettings(tick=tick, loss_in=loss[0], loss_out=loss[1])
-    settings, ring = _zenoh("plant", listen, port, connect or ["7447"], keys)
+    settings, ring = _zenoh("plant", listen, port, connect or ["7447"], keys, insecure)
     stop = _stop_on_signal()
     with ZenohBus(settings) as bus, contextlib.ExitStack() as files:
         _session_open(ring)
         initial = None if saved is None else saved["poses"]
-        node = PlantNode(config, bus, settings=rs, keys=ring, initial=initial)
+        node = PlantNode(config, bus, settings=rs, keys=ring, initial=initial, run=run)
         fh = None if trace is None else files.enter_context(trace.open("a", encoding="utf-8"))
         rep = node.run(duration, stop, state_file=state_file, trace=fh)
     if report is None:

@@ -18,10 +18,10 @@ with the runtime's events (safe mode, stale parent, lost coordinator, restarts) 
 from __future__ import annotations
 
 import json
+import secrets
 import shutil
 import signal
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -39,7 +39,12 @@ from formation_mpc.cli._options import (
 )
 from formation_mpc.errors import InputError
 
-__all__ = ["run"]
+__all__ = ["INSECURE_WARNING", "run"]
+
+INSECURE_WARNING = (
+    "--insecure: the fleet's messages are not authenticated; any process on this machine can "
+    "command its vehicles"
+)
 
 
 def run(
@@ -54,8 +59,17 @@ def run(
     ] = False,
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("runs/distributed"),
     keys: Annotated[
-        Path | None, typer.Option("--keys", help="Fleet keys (formation-mpc keys init).")
+        Path | None,
+        typer.Option(
+            "--keys", help="Fleet keys (formation-mpc keys init); default: new keys for this run."
+        ),
     ] = None,
+    insecure: Annotated[
+        bool,
+        typer.Option(
+            "--insecure", help="No keys at all: unauthenticated messages on loopback (warned)."
+        ),
+    ] = False,
     json_output: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
     duration: Annotated[
         float | None, typer.Option("--duration", help="Seconds to run (default: the scenario's).")
@@ -77,7 +91,16 @@ def run(
     from formation_mpc.cli.runtime import _non_negative, _port, _positive
     from formation_mpc.formation.laws import compile_mode_laws
     from formation_mpc.runtime.config import vehicle_config
-    from formation_mpc.runtime.launch import Fleet, FleetPlan, collect, free_port
+    from formation_mpc.runtime.launch import (
+        COORDINATOR_NAME,
+        Fleet,
+        FleetPlan,
+        StartError,
+        collect,
+        free_port,
+        keep_logs,
+    )
+    from formation_mpc.runtime.lifetime import new_workdir
     from formation_mpc.scenario import default_scenario, load_scenario
     from formation_mpc.scheme.config import SchemeOptions
     from formation_mpc.scheme.coordinator import Scheme
@@ -92,6 +115,8 @@ def run(
     _non_negative("--kill-after", kill_after)
     if duration is not None:
         _positive("--duration", duration)
+    if keys is not None and insecure:
+        raise InputError("--insecure", "conflicts with --keys (choose one)")
     if keys is not None and not (keys / "ca.pem").is_file():
         raise InputError("--keys", f"{keys}: no ca.pem (create the keys: formation-mpc keys init)")
     sc = default_scenario() if scenario is None else load_scenario(scenario)
@@ -112,16 +137,27 @@ def run(
     t_run = float(sc.duration if duration is None else duration)
     laws = compile_mode_laws(sc.formation, sc.trajectory.alpha, cache_dir)  # fills the cache
     scheme = Scheme(sc, laws, SchemeOptions.from_scenario(sc))
-    work = Path(tempfile.mkdtemp(prefix="fmpc-run-"))
+    warnings: list[str] = []
+    if insecure:
+        warnings.append(INSECURE_WARNING)
+        typer.echo(f"warning: {INSECURE_WARNING}", err=True)
+    work = new_workdir()  # private; a dead launcher's ones are reclaimed first
+    kept = False
     try:
         from formation_mpc.cli.runtime import write_bundles
 
         write_bundles(sc, laws, work / "bundles")  # the vehicles load these: no solver on them
+        if keys is None and not insecure:  # secure by default: this run's own fleet keys
+            from formation_mpc.runtime.keys import init_keys
+
+            init_keys(work / "keys", sc.tree.ids)  # no CA key kept: nobody can add to them
+            keys = work / "keys"
         plan = FleetPlan(
             vehicle_ids=tuple(sc.tree.ids),
             workdir=work,
             duration=t_run,
             port=port or free_port(),
+            run=secrets.token_hex(8),
             scenario_file=None if scenario is None else scenario.resolve(),
             keys=None if keys is None else keys.resolve(),
             cache_dir=None if cache_dir is None else cache_dir.resolve(),
@@ -137,20 +173,24 @@ def run(
             raise SystemExit(128 + signum)
 
         signal.signal(signal.SIGTERM, on_term)
-        with Fleet(plan) as fleet:
-            fleet.start_all()
-            rc = fleet.wait_coordinator(wait + t_run + 60.0)
-            time.sleep(0.3)  # the vehicles' last ticks of the final period
-            codes = fleet.stop()
-        if rc is None or rc != 0:
-            log = (work / "coordinator.log").read_text(encoding="utf-8", errors="replace")
-            last = log.strip().splitlines()[-1] if log.strip() else "no output"
-            raise InputError("coordinator", f"exit status {rc}: {last}")
+        try:
+            with Fleet(plan) as fleet:
+                fleet.start_all()
+                rc = fleet.wait_coordinator(wait + t_run + 60.0)
+                time.sleep(0.3)  # the vehicles' last ticks of the final period
+                codes = fleet.stop()
+            if rc is None or rc != 0:
+                raise StartError(COORDINATOR_NAME, fleet.cause(COORDINATOR_NAME))
+        except StartError as exc:  # the processes' logs stay for the user, the keys do not
+            kept = keep_logs(work)
+            raise InputError(exc.field, f"{exc.problem} (logs kept in {work})") from None
         result, comm = collect(fleet, sc, scheme, wall_time_s=time.monotonic() - wall0)
         metrics: dict[str, Any] = compute_metrics(result).to_dict()
         metrics.update(comm)
         metrics["exit_codes"] = codes
         metrics["secure"] = keys is not None
+        metrics["keys"] = "none" if keys is None else ("run" if keys == work / "keys" else "given")
+        metrics["warnings"] = warnings
 
         def write(folder: Path) -> None:
             from formation_mpc.cli.simulate import write_trajectories
@@ -158,13 +198,14 @@ def run(
             text = json.dumps(metrics, indent=2) + "\n"
             (folder / "metrics.json").write_text(text, encoding="utf-8")
             write_trajectories(result, folder / "trajectories.csv")
-            shutil.copytree(work, folder / "processes")
+            shutil.copytree(work, folder / "processes", ignore=shutil.ignore_patterns("keys"))
 
         _out.publish_folder(out, write, "--out", force)
         if mcap is not None:
             _write_mcap(mcap, overwrite_mcap, result, work, sc.tree.ids, comm, json_output)
     finally:
-        shutil.rmtree(work, ignore_errors=True)
+        if not kept:
+            shutil.rmtree(work, ignore_errors=True)
     if json_output:
         sys.stdout.write(json.dumps(metrics, indent=2) + "\n")
     else:

@@ -54,6 +54,21 @@ LossOpt = Annotated[
     tuple[float, float],
     typer.Option("--loss", help="Injected loss probability: incoming, outgoing."),
 ]
+InsecureOpt = Annotated[
+    bool,
+    typer.Option(
+        "--insecure", help="No keys: unauthenticated messages, loopback only (anyone local "
+        "can then command the fleet).",
+    ),
+]  # fmt: skip
+RunOpt = Annotated[
+    str,
+    typer.Option("--run", help="Run identity: the second chunk of every key (one fleet per run)."),
+]
+ReadyOpt = Annotated[
+    Path | None,
+    typer.Option("--ready-file", help="Write the start-up progress here (the launcher reads it)."),
+]
 
 
 def _load(scenario: Path | None, cache_dir: Path | None) -> tuple[Any, Any]:
@@ -66,6 +81,9 @@ def _load(scenario: Path | None, cache_dir: Path | None) -> tuple[Any, Any]:
 
 
 def _stop_on_signal() -> threading.Event:
+    """The loop's stop: SIGINT, SIGTERM, or the launcher's death (runtime.lifetime)."""
+    from formation_mpc.runtime.lifetime import watch_parent
+
     stop = threading.Event()
 
     def handler(signum: int, frame: Any) -> None:
@@ -73,7 +91,26 @@ def _stop_on_signal() -> threading.Event:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+    watch_parent(stop)
     return stop
+
+
+def _run_id(value: str) -> str:
+    from formation_mpc.errors import InputError
+
+    ok = all(c.isascii() and (c.isalnum() or c in "_-") for c in value)
+    if not (ok and 1 <= len(value) <= 32):
+        raise InputError("--run", f"must be 1-32 letters, digits, '_' or '-', got {value!r}")
+    return value
+
+
+def _ready(path: Path | None, stage: str, **info: Any) -> None:
+    """Tell the launcher how far the start-up got (atomically: it never reads half a file)."""
+    if path is None:
+        return
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"stage": stage, **info}), encoding="utf-8")
+    os.replace(tmp, path)
 
 
 def _emit(summary: dict[str, Any], report: Path | None, json_output: bool) -> None:
@@ -109,15 +146,29 @@ def _port(option: str, value: int, *, lowest: int) -> None:
 
 
 def _zenoh(
-    identity: str, listen: str, port: int, connect: list[str] | None, keys: Path | None
+    identity: str,
+    listen: str,
+    port: int,
+    connect: list[str] | None,
+    keys: Path | None,
+    insecure: bool = False,
 ) -> tuple[Any, Any]:
-    """Zenoh settings and the key ring of ``identity`` (``keys`` None: loopback, warned)."""
+    """Zenoh settings and the key ring of ``identity``. Keys are required unless ``insecure``
+    (plain TCP, loopback only, warned)."""
+    from formation_mpc.errors import InputError
     from formation_mpc.onboard.auth import load_keyring
     from formation_mpc.runtime.bus import ZenohSettings, parse_peer
     from formation_mpc.runtime.keys import tls_files
     from formation_mpc.runtime.security import access_control
 
     peers = tuple(parse_peer(c) for c in connect or ())
+    if keys is not None and insecure:
+        raise InputError("--insecure", "conflicts with --keys (choose one)")
+    if keys is None and not insecure:
+        raise InputError(
+            "--keys", "required: the fleet's keys (formation-mpc keys init DIR), or --insecure "
+            "for unauthenticated messages on loopback",
+        )  # fmt: skip
     if keys is None:  # warned by _session_open (not before an error such as a port in use)
         return ZenohSettings(listen_ports=(port,), host=listen, peers=peers), None
     ring = load_keyring(keys, identity)
@@ -129,7 +180,7 @@ def _zenoh(
 def _session_open(ring: Any) -> None:
     """Called once the Zenoh session is open: warn if messages are not authenticated."""
     if ring is None:
-        typer.echo("warning: no --keys: messages are not authenticated (loopback only)", err=True)
+        typer.echo("warning: --insecure: messages are not authenticated (loopback only)", err=True)
 
 
 def _ports(option: str, values: list[str] | None) -> None:
@@ -181,8 +232,16 @@ def coordinator(
         Path | None,
         typer.Option("--state-file", help="Keep the reference's state here (resumed on restart)."),
     ] = None,
+    insecure: InsecureOpt = False,
+    run: RunOpt = "fleet",
+    ready_file: ReadyOpt = None,
 ) -> None:
-    """Run the coordinator: one trajectory solve and one 2×4 matrix broadcast per period δ."""
+    """Run the coordinator: one trajectory solve and one 2×4 matrix broadcast per period δ.
+
+    It drives nobody until every vehicle of the scenario has sent an authenticated state
+    (``--wait`` > 0; a vehicle missing then is an error naming it); ``--wait 0`` starts at once
+    (a restart that resumes a running fleet: a vehicle never heard from holds the fleet).
+    """
     from formation_mpc.errors import InputError
     from formation_mpc.runtime.bus import ZenohBus
     from formation_mpc.runtime.coordinator_node import Coordinator
@@ -196,20 +255,30 @@ def coordinator(
         raise InputError("--epoch", f"must be an integer in [0, 2**64), got {epoch}")
     _writable("--report", report)
     _writable("--state-file", state_file)
+    _writable("--ready-file", ready_file)
+    _run_id(run)
     resume = _read_json("--state-file", state_file)
     rs = RuntimeSettings(loss_in=loss[0], loss_out=loss[1])
-    settings, ring = _zenoh("coordinator", listen, port, connect, keys)
+    settings, ring = _zenoh("coordinator", listen, port, connect, keys, insecure)
     sc, laws = _load(scenario, cache_dir)
     stop = _stop_on_signal()
-    with ZenohBus(settings) as bus:
+    with ZenohBus(settings) as bus:  # a taken port ends the start here (the launcher waits)
         _session_open(ring)
-        node = Coordinator(sc, laws, bus, epoch=epoch, keys=ring, settings=rs, resume=resume)
+        _ready(ready_file, "listening", pid=os.getpid())
+        node = Coordinator(
+            sc, laws, bus, epoch=epoch, keys=ring, settings=rs, resume=resume, run=run
+        )
         missing = node.wait_for_vehicles(wait, stop) if wait > 0 else ()
-        if missing:
-            typer.echo(f"warning: starting without vehicles {', '.join(missing)}", err=True)
+        if missing and not stop.is_set():
+            raise InputError(
+                "vehicles", f"no authenticated state from {', '.join(missing)} within --wait "
+                f"{wait:g} s: the fleet does not start without them (nothing was driven)",
+            )  # fmt: skip
+        if not stop.is_set():  # a stop during the wait: nothing was driven, nothing starts
+            _ready(ready_file, "started", pid=os.getpid())
         rep = node.run(duration, stop, state_file=state_file)
     summary = rep.to_dict()
-    summary["missing_at_start"] = list(missing)
+    summary["missing_at_start"] = list(missing)  # only with --wait 0 or a stop: see above
     _emit(summary, report, json_output)
 
 
@@ -250,6 +319,8 @@ def vehicle(
         bool,
         typer.Option("--plant", help="Drive the plant stand-in (formation-mpc plant): schedules."),
     ] = False,
+    insecure: InsecureOpt = False,
+    run: RunOpt = "fleet",
 ) -> None:
     """Run one vehicle: exact plant at wall-clock time, k^A and the explicit law (no optimiser)."""
     from formation_mpc.errors import InputError
@@ -266,6 +337,7 @@ def vehicle(
     _positive("--hold-time", hold_time)
     _writable("--report", report)
     _writable("--trace", trace)
+    _run_id(run)
     if bundle is not None:
         from formation_mpc.runtime.bundle import read_bundle
 
@@ -287,14 +359,14 @@ def vehicle(
         loss_in=loss[0],
         loss_out=loss[1],
     )
-    settings, ring = _zenoh(vehicle_id, listen, port, connect or ["7447"], keys)
+    settings, ring = _zenoh(vehicle_id, listen, port, connect or ["7447"], keys, insecure)
     initial = _read_pose(pose_file)
     stop = _stop_on_signal()
     with ZenohBus(settings) as bus, contextlib.ExitStack() as files:
         _session_open(ring)
         node = VehicleNode(
             config, laws, bus, settings=rs, keys=ring, initial_pose=initial,
-            plant="remote" if plant else "local",
+            plant="remote" if plant else "local", run=run,
         )  # fmt: skip
         fh = None if trace is None else files.enter_context(trace.open("a", encoding="utf-8"))
         rep = node.run(duration, stop, pose_file=pose_file, trace=fh)

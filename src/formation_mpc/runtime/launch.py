@@ -8,7 +8,11 @@ per-tick trace in ``workdir/<id>-<n>.trace``, the coordinator's checkpoint in
 ``workdir/coordinator.state.json`` (so a restarted process goes on from where it was). Every
 child ever started is tracked by PID; :meth:`Fleet.stop` (and leaving the ``with`` block, also on
 an exception) sends SIGTERM to every live process group, waits up to ``kill_after`` seconds, then
-SIGKILLs what is left and reaps everything, so nothing is left running.
+SIGKILLs what is left and reaps everything, so nothing is left running. Every child also
+watches the launcher (:mod:`~formation_mpc.runtime.lifetime`), so none outlives a ``kill -9``
+of it. :meth:`Fleet.start_all` starts the fleet whole or not at all: the coordinator first (it
+claims the port), then the plant and the vehicles, until the coordinator has heard every
+vehicle; a process that dies first is a :class:`StartError` naming it and its own error line.
 
 The plant stand-in: with ``FleetPlan.plant`` (what ``run --distributed`` starts) one more
 process, ``formation-mpc plant`` (:mod:`formation_mpc.runtime.plant_node`), integrates every
@@ -36,12 +40,22 @@ from pathlib import Path
 from types import TracebackType
 
 from formation_mpc.errors import InputError
+from formation_mpc.runtime.lifetime import PARENT_ENV
 from formation_mpc.runtime.record import communication, distributed_result, read_trace
 from formation_mpc.scheme.config import Scenario
 from formation_mpc.scheme.coordinator import Scheme
 from formation_mpc.simulation.result import SimulationResult
 
-__all__ = ["COORDINATOR_NAME", "PLANT_NAME", "Fleet", "FleetPlan", "collect", "free_port"]
+__all__ = [
+    "COORDINATOR_NAME",
+    "PLANT_NAME",
+    "Fleet",
+    "FleetPlan",
+    "StartError",
+    "collect",
+    "free_port",
+    "keep_logs",
+]
 
 COORDINATOR_NAME = "coordinator"
 PLANT_NAME = "plant"
@@ -55,7 +69,8 @@ class FleetPlan:
     ``prefix``: argv put in front of a process's command, by name (e.g. ``ip netns exec NS``);
     ``extra``: more options for a process, by name; ``wait``: how long the coordinator waits
     for every vehicle's first state message; ``plant``: start the plant stand-in (the vehicles
-    drive it instead of integrating their own plant).
+    drive it instead of integrating their own plant); ``run``: the run identity. Without
+    ``keys`` every process gets ``--insecure`` (plain, loopback only).
     """
 
     vehicle_ids: tuple[str, ...]
@@ -73,12 +88,18 @@ class FleetPlan:
     prefix: Mapping[str, Sequence[str]] = field(default_factory=dict)
     extra: Mapping[str, Sequence[str]] = field(default_factory=dict)
     plant: bool = False
+    run: str = "fleet"  # the run identity in every key (one fleet per run; cli.runtime --run)
 
     @property
     def names(self) -> tuple[str, ...]:
         """Every process of the plan in start order (the plant, the vehicles, the coordinator)."""
         first = (PLANT_NAME,) if self.plant else ()
         return (*first, *self.vehicle_ids, COORDINATOR_NAME)
+
+    @property
+    def ready_file(self) -> Path:
+        """Where the coordinator reports its start-up (``listening``, then ``started``)."""
+        return self.workdir / "coordinator.ready"
 
     def common(self, name: str = COORDINATOR_NAME) -> list[str]:
         """Options process ``name`` takes: a vehicle with a bundle reads no scenario file."""
@@ -89,8 +110,8 @@ class FleetPlan:
             out += ["--bundle", str(self.bundles / name)]
         if self.scenario_file is not None and not bundled:
             out += ["--scenario", str(self.scenario_file)]
-        if self.keys is not None:
-            out += ["--keys", str(self.keys)]
+        out += ["--keys", str(self.keys)] if self.keys is not None else ["--insecure"]
+        out += ["--run", self.run]
         if self.cache_dir is not None and not bundled and name != PLANT_NAME:
             out += ["--cache-dir", str(self.cache_dir)]
         return out
@@ -112,6 +133,7 @@ class FleetPlan:
                 "coordinator", "--port", str(self.port), "--listen", self.host,
                 "--duration", repr(self.duration), "--wait", repr(self.wait),
                 "--state-file", str(self.workdir / "coordinator.state.json"),
+                "--ready-file", str(self.ready_file),
             ]  # fmt: skip
         else:
             if name not in self.vehicle_ids:
@@ -160,6 +182,16 @@ def _signals_deferred() -> Iterator[None]:
                 signal.raise_signal(signum)
 
 
+class StartError(InputError):
+    """A fleet that could not start whole: ``field`` names the process (``vehicle v3``,
+    ``coordinator``, ``plant``), the message its cause."""
+
+    def __init__(self, name: str, message: str) -> None:
+        label = name if name in (COORDINATOR_NAME, PLANT_NAME) else f"vehicle {name}"
+        super().__init__(label, message)
+        self.process = name
+
+
 @dataclass
 class _Child:
     name: str
@@ -172,7 +204,9 @@ class Fleet:
 
     def __init__(self, plan: FleetPlan, env: Mapping[str, str] | None = None) -> None:
         self.plan = plan
-        self.env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", **(env or {})}
+        self.env = {
+            **os.environ, "OPENBLAS_NUM_THREADS": "1", **(env or {}), PARENT_ENV: str(os.getpid())
+        }  # fmt: skip
         self.children: list[_Child] = []
         plan.workdir.mkdir(parents=True, exist_ok=True)
 
@@ -190,11 +224,60 @@ class Fleet:
             self.children.append(_Child(name, n, proc))
         return proc.pid
 
-    def start_all(self) -> None:
-        """The plant (if any), the vehicles, then the coordinator (it waits for their first
-        states)."""
+    def start_all(self, timeout: float | None = None) -> None:
+        """Start the fleet whole or not at all.
+
+        The coordinator first: it claims the port (a taken one fails the start before anything
+        else runs) and reports ``listening``; then the plant (if any) and the vehicles. Returns
+        once the coordinator reports ``started`` (every vehicle sent an authenticated state).
+        A process that exits first raises :class:`StartError` naming it and its own error line
+        (from its log, which is kept); so does ``timeout`` (default: ``wait`` + 30 s).
+        """
+        bound = self.plan.wait + 30.0 if timeout is None else timeout
+        end = time.monotonic() + bound
+        self.plan.ready_file.unlink(missing_ok=True)
+        self.start(COORDINATOR_NAME)
+        self._await_stage("listening", end)
         for name in self.plan.names:
-            self.start(name)
+            if name != COORDINATOR_NAME:
+                self.start(name)
+        self._await_stage("started", end)
+
+    def _await_stage(self, stage: str, end: float) -> None:
+        stages = ("listening", "started")
+        while True:
+            for c in self.children:
+                if c.process.poll() is not None:
+                    raise StartError(c.name, self._cause(c))
+            try:
+                got = json.loads(self.plan.ready_file.read_text(encoding="utf-8"))["stage"]
+            except (OSError, ValueError, KeyError, TypeError):
+                got = None
+            if got in stages and stages.index(got) >= stages.index(stage):
+                return
+            if time.monotonic() >= end:
+                waiting = "the coordinator to listen" if stage == "listening" else "every vehicle"
+                raise StartError(COORDINATOR_NAME, f"timed out waiting for {waiting}")
+            time.sleep(0.05)
+
+    def cause(self, name: str) -> str:
+        """The latest incarnation of ``name``'s exit and its own error line (see ``_cause``)."""
+        for c in reversed(self.children):
+            if c.name == name:
+                return self._cause(c)
+        return "never started"
+
+    def _cause(self, child: _Child) -> str:
+        """A dead child's own error line (its log's last ``error:`` line) and exit status."""
+        rc = child.process.returncode
+        try:
+            text = (self.plan.workdir / f"{child.name}.log").read_text("utf-8", errors="replace")
+        except OSError:
+            text = ""
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        errors = [ln.removeprefix("error: ") for ln in lines if ln.startswith("error: ")]
+        why = errors[-1] if errors else (lines[-1] if lines else "no output")
+        return f"exit status {rc}: {why}"
 
     def current(self, name: str) -> subprocess.Popen[bytes]:
         """The latest incarnation of ``name``."""
@@ -295,6 +378,20 @@ class Fleet:
             for c in self.children
             if c.name == name and (self.plan.workdir / f"{name}-{c.incarnation}.trace").exists()
         ]
+
+
+def keep_logs(workdir: Path) -> bool:
+    """Keep ``workdir`` (its logs, reports and traces) for the user: marked so that the next
+    launcher does not reclaim it (:mod:`~formation_mpc.runtime.lifetime`), its secrets (the
+    run's keys) and bundles removed. Returns ``True``."""
+    import shutil
+
+    from formation_mpc.runtime.lifetime import KEEP_FILE
+
+    for sub in ("keys", "bundles"):
+        shutil.rmtree(workdir / sub, ignore_errors=True)
+    (workdir / KEEP_FILE).write_text("logs of a run that did not finish\n", encoding="utf-8")
+    return True
 
 
 def free_port(host: str = "127.0.0.1") -> int:
