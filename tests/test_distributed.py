@@ -337,9 +337,12 @@ def test_message_accounting_against_hand_counted_reports() -> None:
         "log": {"sample_times": [100.0]}, "t_start": 100.0, "lost_events": 1,
     }  # fmt: skip
 
-    def vehicle(name: str, seqs: list[list[int]], inj: int, sent: int, out: int) -> dict:
+    def vehicle(
+        name: str, seqs: list[list[int]], inj: int, sent: int, out: list[int], epoch: int
+    ) -> dict:
         return {
-            "vehicle": name, "sent": sent, "dropped_out": out, "param_seqs": seqs,
+            "vehicle": name, "epoch": epoch, "sent": sent, "dropped_out": len(out),
+            "dropped_seqs": out, "param_seqs": seqs,
             "gate_rejected": {"injected-loss": inj, "wrong-sender": 1},
             "parent_gate_rejected": {}, "rejected": {"other-target": 5, "too-old": 2},
             "latency_ms": [1.0, 2.0, 3.0], "parent_stale_events": 1,
@@ -348,13 +351,13 @@ def test_message_accounting_against_hand_counted_reports() -> None:
 
     # a: got seqs 0..9 except 4 (dropped at the sender) and one more (lost): 8 of 9 expected
     # b: got 2..9 with one injected drop: 8 - 1 = 7 expected, 7 got
-    a = vehicle("a", [[7, 0, 9, 8]], inj=0, sent=10, out=1)
-    b = vehicle("b", [[7, 2, 9, 6]], inj=1, sent=10, out=0)
+    a = vehicle("a", [[7, 0, 9, 8]], inj=0, sent=10, out=[3], epoch=1)
+    b = vehicle("b", [[7, 2, 9, 6]], inj=1, sent=15, out=[], epoch=2)
     comm = communication([coord], {"a": [a], "b": [b]}, duration=5.0)
-    assert comm["messages_sent"] == 10 + 10 + 10
+    assert comm["messages_sent"] == 10 + 10 + 15
     assert comm["messages_lost_params"] == 1  # a: 9 expected - 8 got; b: 7 - 6 - 1 = 0
-    # states: a 10 in range, 7 got, 1 dropped at the sender -> 2; b 10 in range, 10 got -> 0;
-    # less the coordinator's 2 injected incoming drops -> 0
+    # states: a 10 in range, 7 got, 1 dropped at the sender (seq 3) -> 2; b 10 in range (of
+    # 15 sent), 10 got -> 0; less the coordinator's 2 injected incoming drops -> 0
     assert comm["messages_lost_states"] == 0
     assert comm["messages_lost"] == 1
     assert comm["messages_dropped_injected"] == 1 + 1 + 0 + 1 + 2

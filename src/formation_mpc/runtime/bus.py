@@ -192,11 +192,11 @@ class Inbox:
         self.rejected: dict[str, int] = {}
         self.superseded = 0
         self._group: Callable[[Any], Any] | None = None
-        self._on_superseded: Callable[[Any], None] | None = None
+        self._on_superseded: Callable[[Any], object] | None = None
         self._event = threading.Event()
 
     def supersede(
-        self, group: Callable[[Any], Any], on_superseded: Callable[[Any], None] | None = None
+        self, group: Callable[[Any], Any], on_superseded: Callable[[Any], object] | None = None
     ) -> None:
         """On overflow drop a superseded entry first: an older message whose ``group(message)``
         equals a newer one's (the consumer keeps only the newest of a group);

@@ -52,6 +52,7 @@ from formation_mpc.runtime.config import _check_supported
 from formation_mpc.runtime.gate import COORDINATOR, Gate
 from formation_mpc.runtime.reports import CoordinatorReport
 from formation_mpc.runtime.settings import RuntimeSettings, new_epoch
+from formation_mpc.runtime.tally import SeqTally
 from formation_mpc.scheme.config import Scenario, SchemeOptions
 from formation_mpc.scheme.coordinator import CoordinatorCommand, Scheme
 from formation_mpc.scheme.docking import docking_update
@@ -122,6 +123,9 @@ class Coordinator:
             ),
             loss=self.settings.loss_in,
         )
+        # the loop uses each vehicle's newest state only: a full queue (a stalled loop, the
+        # start-up's compile) drops its oldest for the newer ones, superseded, not lost
+        self.states.supersede(lambda msg: msg.vehicle, self._superseded)
         self.vehicle_epoch: list[int | None] = [None] * m  # a new one: the vehicle restarted
         self.restarts = np.zeros(m, dtype=np.int64)
         self.state_rejected: dict[str, int] = {}
@@ -135,7 +139,8 @@ class Coordinator:
         self._log: list[tuple[float, FloatArray, FloatArray, float, IntArray, float, bool]] = []
         self._docking_log: list[tuple[float, bool]] = []
         self._dropped_seqs: list[int] = []
-        self._state_seqs: dict[tuple[int, int], list[int]] = {}  # (column, epoch) -> lo, hi, n
+        # (column, epoch) -> lo, hi, n: the run's states got (and those superseded)
+        self._state_seqs = SeqTally(self.settings.filter)
         self._arrived_at = math.nan
         self.t_start = math.nan
         self._run_start = math.inf  # this incarnation's first period
@@ -187,10 +192,13 @@ class Coordinator:
         for r in self.states.drain():
             msg = r.message
             k = msg.vehicle
+            if not 0 <= k < self.scheme.n:  # (the gate binds it to the key's vehicle)
+                self.state_rejected["wrong-vehicle"] = (
+                    self.state_rejected.get("wrong-vehicle", 0) + 1
+                )
+                continue
             if msg.time >= self._run_start:  # this run's messages (not the start-up's)
-                seqs = self._state_seqs.setdefault((k, msg.epoch), [msg.seq, msg.seq, 0])
-                seqs[0], seqs[1] = min(seqs[0], msg.seq), max(seqs[1], msg.seq)
-                seqs[2] += 1
+                self._state_seqs.note(k, msg.epoch, msg.seq, r.time)
             restarted = self.vehicle_epoch[k] not in (None, msg.epoch)
             last = -math.inf if restarted else self.seen[k]
             why = judge_state(msg.time, last, r.time, s.filter.max_age, s.state_timeout)
@@ -203,6 +211,11 @@ class Coordinator:
             self.vehicle_epoch[k] = msg.epoch
             self.seen[k] = msg.time
             self.measured[:, k] = msg.pose_array
+
+    def _superseded(self, msg: Any) -> None:
+        """A state the inbox dropped for a newer one of its vehicle (callback thread)."""
+        if msg.time >= self._run_start:
+            self._state_seqs.note(msg.vehicle, msg.epoch, msg.seq, self.clock(), True)
 
     def _docking_update(self) -> None:
         """After the reference's arrival: the simulation's transitions (:func:`docking_update`).
@@ -351,10 +364,8 @@ class Coordinator:
             docking_solve_ms=1e3 * np.array([d[0] for d in self._docking_log], dtype=float),
             docking_feasible=np.array([d[1] for d in self._docking_log], dtype=bool),
             dropped_seqs=tuple(self._dropped_seqs),
-            state_seqs={
-                ids[k]: [[e, *v] for (kk, e), v in sorted(self._state_seqs.items()) if kk == k]
-                for k in range(len(ids))
-            },
+            state_seqs={ids[k]: self._state_seqs.rows(k) for k in range(len(ids))},
+            state_superseded={ids[k]: self._state_seqs.rows(k, True) for k in range(len(ids))},
             resumed=self.resumed,
             t_start=self.t_start,
             holds=self.holds,

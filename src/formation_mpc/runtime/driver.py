@@ -42,6 +42,7 @@ from formation_mpc.runtime.schedule import (
     encode_schedule,
 )
 from formation_mpc.runtime.settings import RuntimeSettings
+from formation_mpc.runtime.tally import SeqTally
 from formation_mpc.trajectory.feedback import hysteresis_wrap
 from formation_mpc.vehicle import arc_step
 
@@ -75,13 +76,18 @@ class RemotePlant:
         gate = Gate("pose", keys, {PLANT: index}, run=run, bounds=settings.filter, clock=clock)
         self.inbox = bus.subscribe(pose_key(run, vehicle_id), gate=gate, loss=settings.loss_in)
         self.key = schedule_key(run, vehicle_id)
+        # only the newest pose counts: a full queue drops its oldest, superseded, not lost
+        self.pose_seqs = SeqTally(settings.filter)  # plant epoch -> lo, hi, n (queued)
+        self.inbox.supersede(
+            lambda msg: msg.vehicle,
+            lambda msg: self.pose_seqs.note(PLANT, msg.epoch, msg.seq, self.clock(), True),
+        )
         self.meas: tuple[float, FloatArray] | None = None  # (time, measured pose)
         self.sent: deque[ScheduleMessage] = deque(maxlen=32)
         self.seq = 0
         self.n_sent = self.dropped_out = 0
         self.dropped_seqs: list[int] = []
         self.rejected: dict[str, int] = {}
-        self.pose_seqs: dict[int, list[int]] = {}  # plant epoch -> lo, hi, count (queued)
         self.lost_events = 0
         self._lost = False
         self._rng = np.random.default_rng(settings.loss_seed)
@@ -95,8 +101,7 @@ class RemotePlant:
         s = self.settings
         for r in self.inbox.drain():
             st = r.message
-            q = self.pose_seqs.setdefault(st.epoch, [st.seq, st.seq, 0])
-            q[0], q[1], q[2] = min(q[0], st.seq), max(q[1], st.seq), q[2] + 1
+            self.pose_seqs.note(PLANT, st.epoch, st.seq, r.time)
             last = -math.inf if self.meas is None else self.meas[0]
             why = judge_state(st.time, last, r.time, s.filter.max_age, s.state_timeout)
             if why == "accepted":
@@ -219,7 +224,8 @@ class RemotePlant:
             "schedules_sent": self.n_sent,
             "schedules_dropped_out": self.dropped_out,
             "schedule_dropped_seqs": list(self.dropped_seqs),
-            "pose_seqs": [[e, *v] for e, v in sorted(self.pose_seqs.items())],
+            "pose_seqs": self.pose_seqs.rows(PLANT),
+            "pose_superseded": self.pose_seqs.rows(PLANT, True),
             "pose_gate_rejected": dict(self.inbox.rejected),
             "pose_rejected": dict(self.rejected),
             "lost_events": self.lost_events,

@@ -5,18 +5,22 @@
 the rejection, which the :class:`~formation_mpc.runtime.bus.Inbox` counts. Order, cheapest
 first: size; the key's run (``formation/<run>/...``: a key of another run is ``wrong-run``);
 the sender the key expression allows (``formation/<run>/params``: the coordinator only;
-``formation/<run>/vehicle/<id>/state`` and ``.../schedule``: vehicle ``<id>`` only;
-``formation/<run>/plant/<id>/pose``: the plant only); the message's own HMAC tag for this receiver
-(with keys); the frame's CRC and fields; a state, schedule or pose message's vehicle column
-against the key; with keys, a newer ``(epoch, seq)`` than the sender's last queued one (a
-replayed authentic message would otherwise fill that sender's queue) that is also plausible on
-the local clock — an epoch not from the future, a sequence number not ahead of what the sender
-can have sent (:func:`~formation_mpc.onboard.filter.epoch_from_future`,
+``formation/<run>/vehicle/<id>/state`` and ``.../schedule``: vehicle ``<id>`` only, and only an
+``<id>`` of the fleet, else ``unknown-sender``; ``formation/<run>/plant/<id>/pose``: the plant
+only); the message's own HMAC tag for this receiver (with keys); the frame's CRC and fields; a
+state, schedule or pose message's vehicle column against the key's (``wrong-vehicle``), a
+parameter message's target against the fleet (``wrong-target``); with keys, a newer
+``(epoch, seq)`` than the sender's last queued one (``replay``: a replayed authentic message
+would otherwise fill that sender's queue) that is also plausible on the local clock — an epoch
+not from the future, a sequence number not ahead of what the sender can have sent
+(:func:`~formation_mpc.onboard.filter.epoch_from_future`,
 :func:`~formation_mpc.onboard.filter.seq_jumps`, the parameter filter's bounds) — so that one
-implausible authentic message (a sender's clock jump, a key holder's stray packet) cannot become
-the newest and shut out every later genuine one; it is rejected and not recorded. Freshness and
-bounds are judged again later, in the loop, by the filters. (Zenoh delivers one publisher's
-messages in order.)
+implausible authentic message (a sender's clock jump, a key holder's stray packet) cannot
+become the newest and shut out every later genuine one; it is rejected and not recorded
+(without keys, as the C vehicle module's gate, the loops judge sequence numbers: the parameter
+filter, the plant's :func:`~formation_mpc.runtime.schedule.judge_schedule`). Every id and column
+a loop takes from a queued message has passed here. Freshness is judged again later, in the
+loop, by the filters. (Zenoh delivers one publisher's messages in order.)
 """
 
 from __future__ import annotations
@@ -97,7 +101,9 @@ class Gate:
     ``kind``: ``"params"``, ``"state"``, ``"schedule"`` (to the plant) or ``"pose"`` (from the
     plant). ``keys``: this process's :class:`~formation_mpc.onboard.auth.KeyRing` (``None``: no
     authentication, loopback only). ``columns``: sender id → column, to bind a message's
-    ``vehicle`` field to the key it came on (a pose gate: ``{"plant": own column}``).
+    ``vehicle`` field to the key it came on (a pose gate: ``{"plant": own column}``); required
+    for every kind but ``"params"``: a sender not in it is ``unknown-sender``. ``fleet``: the
+    number of vehicles (a parameter message's ``target`` must be below it; ``None``: unknown).
     ``run``: the run whose keys this gate takes (another run's: ``wrong-run``).
     ``bounds``: the epoch and sequence bounds (``max_age``, ``max_seq_rate``, ``seq_slack``;
     default :class:`~formation_mpc.onboard.filter.FilterSettings`), judged on ``clock`` (the
@@ -111,14 +117,22 @@ class Gate:
         columns: Mapping[str, int] | None = None,
         *,
         run: str = DEFAULT_RUN,
+        fleet: int | None = None,
         bounds: FilterSettings | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         if kind not in KINDS:
             raise InputError("kind", f"must be one of {sorted(KINDS)}, got {kind!r}")
+        if kind != "params" and not columns:
+            raise InputError("columns", f"a {kind} gate needs the senders' columns")
+        if fleet is not None and (
+            isinstance(fleet, bool) or not isinstance(fleet, int) or fleet < 1
+        ):
+            raise InputError("fleet", f"must be a positive integer, got {fleet!r}")
         self.kind = kind
         self.run = check_run(run)
         self.keys = keys
+        self.fleet = fleet
         self.columns = dict(columns or {})
         self.frame_size, self._decode = KINDS[kind]
         self.bounds = bounds or FilterSettings()
@@ -136,6 +150,8 @@ class Gate:
         if parsed[0] != self.run:
             return "wrong-run"
         sender = parsed[2]
+        if self.kind != "params" and sender not in self.columns:
+            return "unknown-sender"
         frame = payload
         if self.keys is not None:
             try:
@@ -146,8 +162,11 @@ class Gate:
             msg: Any = self._decode(frame)
         except InputError as exc:
             return f"malformed:{exc.field}"
-        if self.kind != "params" and self.columns.get(sender, msg.vehicle) != msg.vehicle:
-            return "wrong-vehicle"
+        if self.kind != "params":
+            if msg.vehicle != self.columns.get(sender):
+                return "wrong-vehicle"
+        elif self.fleet is not None and msg.target >= self.fleet:
+            return "wrong-target"
         if self.keys is not None:  # authentic: a replay cannot fill the sender's queue
             key_ = (msg.epoch, msg.seq)
             newest = self._newest.get(sender)

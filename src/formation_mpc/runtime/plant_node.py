@@ -55,6 +55,7 @@ __all__ = ["PlantConfig", "PlantNode", "plant_config", "read_plant_trace"]
 FloatArray = NDArray[np.float64]
 _EPS = 1e-9
 _MAX_PIECES = 64  # per vehicle and step (a schedule has <= 8 segments, <= 1 s of noise instants)
+_IMPLAUSIBLE = ("not-newer", "seq-jump", "epoch-from-future")  # kept out of the seq ranges
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,6 +124,7 @@ class PlantNode:
         bus.declare_alive("plant", "0", run=run)
         self.schedules: list[ScheduleMessage | None] = [None] * m
         self.last: list[tuple[int, int] | None] = [None] * m
+        self.last_time = [-math.inf] * m  # arrival of the last accepted schedule
         self.t: list[float | None] = [None] * m
         self.seq = [0] * m
         self.sent = self.dropped_out = 0
@@ -178,13 +180,20 @@ class PlantNode:
     def _read(self) -> None:
         """Schedules (gated in the callback), judged against the clock, each applied from its
         arrival on (the vehicle is integrated to that instant with the schedule before)."""
-        max_age = self.settings.filter.max_age
+        bounds = self.settings.filter
+        max_age = bounds.max_age
         for r in self.inbox.drain():
             msg: ScheduleMessage = r.message
             i = int(msg.vehicle)
-            q = self.schedule_seqs.setdefault((i, msg.epoch), [msg.seq, msg.seq, 0])
-            q[0], q[1], q[2] = min(q[0], msg.seq), max(q[1], msg.seq), q[2] + 1
-            why = judge_schedule(msg, self.last[i], r.time, max_age)
+            if not 0 <= i < len(self.ids):  # (the gate binds it to the key's vehicle)
+                self.rejected["wrong-vehicle"] = self.rejected.get("wrong-vehicle", 0) + 1
+                continue
+            why = judge_schedule(
+                msg, self.last[i], r.time, max_age, last_time=self.last_time[i], bounds=bounds
+            )
+            if why not in _IMPLAUSIBLE:  # (an implausible seq stretches no range)
+                q = self.schedule_seqs.setdefault((i, msg.epoch), [msg.seq, msg.seq, 0])
+                q[0], q[1], q[2] = min(q[0], msg.seq), max(q[1], msg.seq), q[2] + 1
             if why != "accepted":
                 self.rejected[why] = self.rejected.get(why, 0) + 1
                 continue
@@ -195,6 +204,7 @@ class PlantNode:
                 msg = msg.shifted(r.time - msg.start)
             self.schedules[i] = msg
             self.last[i] = (msg.epoch, msg.seq)
+            self.last_time[i] = r.time
             self.applied[i] += 1
 
     def step(self, now: float) -> None:
@@ -273,6 +283,7 @@ class PlantNode:
             "ids": list(self.ids),
             "ticks": len(self._times),
             "sent": self.sent,
+            "pose_sent": dict(zip(self.ids, self.seq, strict=True)),  # seqs 0.. of each
             "dropped_out": self.dropped_out,
             "dropped_seqs": {k: list(v) for k, v in self.dropped_seqs.items()},
             "gate_rejected": dict(self.inbox.rejected),

@@ -15,7 +15,8 @@ reference's pose is exact: the coordinator's sampled pose moved on the corner's 
 entry stop (what every vehicle propagates). Not measured by the processes, hence empty in the
 record: the per-lookup timing (``formation_eval_s``) and the matrices of each period.
 
-:func:`communication` adds the counts of the messages (:data:`COMM_KEYS`).
+:func:`communication` (:mod:`formation_mpc.runtime.counts`) adds the counts of the messages
+(:data:`COMM_KEYS`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from numpy.typing import NDArray
 
 from formation_mpc.errors import InputError
 from formation_mpc.onboard.modes import DockingStatus, ReferenceMode, StateFlag, reference_mode
+from formation_mpc.runtime.counts import COMM_KEYS, _t0, communication
 from formation_mpc.scheme.config import Scenario
 from formation_mpc.scheme.coordinator import Scheme
 from formation_mpc.simulation.recorder import describe_run
@@ -39,34 +41,6 @@ __all__ = ["COMM_KEYS", "communication", "distributed_result", "read_trace"]
 
 FloatArray = NDArray[np.float64]
 Report = Mapping[str, Any]
-
-COMM_KEYS = (
-    "messages_sent",
-    "messages_lost",
-    "messages_lost_params",
-    "messages_superseded_params",
-    "messages_lost_states",
-    "messages_lost_schedules",
-    "messages_lost_poses",
-    "messages_sent_schedules",
-    "messages_sent_poses",
-    "messages_dropped_injected",
-    "messages_rejected",
-    "param_latency_ms_p50",
-    "param_latency_ms_p99",
-    "safe_mode_events",
-    "stale_events",
-)
-
-
-def _t0(coordinators: Sequence[Report]) -> float:
-    """The first period of the run: of the first coordinator, also when it was killed (a
-    resumed coordinator carries it in its checkpoint)."""
-    times = [c["log"]["sample_times"][0] for c in coordinators if c["log"]["sample_times"]]
-    times += [c["t_start"] for c in coordinators if c.get("t_start") is not None]
-    if not times:
-        raise InputError("coordinator", "no coordinator ran a single period")
-    return float(min(times))
 
 
 def _periods(coordinators: Sequence[Report]) -> dict[str, FloatArray]:
@@ -291,164 +265,3 @@ def read_trace(text: str, vehicle_id: str) -> dict[str, Any]:
         poses.append([x, y, th])
         flags.append(int(f))
     return {"vehicle": vehicle_id, "times": times, "poses": poses, "flags": flags}
-
-
-def _transitions(
-    flags: Sequence[int], times: Sequence[float], bit: int, lo: float, hi: float
-) -> int:
-    """Ticks in ``[lo, hi]`` at which ``bit`` came on after the vehicle's first active tick."""
-    n, prev, active = 0, None, False
-    for f, t in zip(flags, times, strict=True):
-        on = bool(f & bit)
-        if lo <= t <= hi and active and on and prev is False:
-            n += 1
-        active = active or not (f & StateFlag.SAFE_MODE)
-        prev = on
-    return n
-
-
-def communication(
-    coordinators: Sequence[Report],
-    vehicles: Mapping[str, Sequence[Report]],
-    duration: float,
-    plants: Sequence[Report] = (),
-) -> dict[str, Any]:
-    """The message counts of the run (docs/runtime.md, "run --distributed").
-
-    ``messages_lost``: parameter messages the coordinator published (not dropped by its own
-    loss injection) within the seq range a vehicle process received, that it did not receive
-    (less the vehicle's injected incoming drops and the ones its inbox dropped on overflow for
-    a newer one of the same target: ``messages_superseded_params``), plus state messages a
-    vehicle published within the range the coordinator received, that it did not receive (less
-    the injected drops).
-    """
-    t0 = _t0(coordinators)
-    hi = t0 + duration
-    sent = sum(int(c["messages"]) for c in coordinators)
-    sent += sum(int(r["sent"]) for rs in vehicles.values() for r in rs)
-    injected = sum(int(c["dropped_out"]) for c in coordinators)
-    injected += sum(int(r["dropped_out"]) for rs in vehicles.values() for r in rs)
-    dropped = {int(c["epoch"]): set(c["dropped_seqs"]) for c in coordinators}
-    lost = superseded = 0
-    rejected: dict[str, int] = {}
-
-    def add(prefix: str, counts: Mapping[str, int]) -> None:
-        for why, n in counts.items():
-            # a docking message for another vehicle is not a rejection
-            if why not in ("injected-loss", "other-target"):
-                rejected[f"{prefix}:{why}"] = rejected.get(f"{prefix}:{why}", 0) + int(n)
-
-    latency: list[float] = []
-    safe = stale = 0
-    for rs in vehicles.values():
-        for r in rs:
-            inj = int(r["gate_rejected"].get("injected-loss", 0))
-            injected += inj + int(r["parent_gate_rejected"].get("injected-loss", 0))
-            # the range of each epoch: queued and superseded messages (the inbox dropped an
-            # older one of a target for a newer one: judged by its newer peer, not lost)
-            spans: dict[int, tuple[int, int]] = {}
-            for epoch, lo_s, hi_s, _n in (*r["param_seqs"], *r.get("param_superseded", ())):
-                a, b = spans.get(int(epoch), (int(lo_s), int(hi_s)))
-                spans[int(epoch)] = (min(a, int(lo_s)), max(b, int(hi_s)))
-            expected = 0
-            for epoch, (lo_s, hi_s) in spans.items():
-                gone = dropped.get(epoch, set())
-                expected += sum(1 for q in range(lo_s, hi_s + 1) if q not in gone)
-            got = sum(int(q[3]) for q in r["param_seqs"])
-            sup = sum(int(q[3]) for q in r.get("param_superseded", ()))
-            superseded += sup
-            lost += max(0, expected - got - sup - inj)
-            add("params", r["gate_rejected"])
-            add("parent-state", r["parent_gate_rejected"])
-            add("filter", {k: v for k, v in r["rejected"].items() if not k.startswith("state:")})
-            add(
-                "parent-state",
-                {k[6:]: v for k, v in r["rejected"].items() if k.startswith("state:")},
-            )
-            latency.extend(r["latency_ms"])
-            safe += _transitions(r["flags"], r["times"], StateFlag.SAFE_MODE, t0, hi)
-            stale += int(r.get("parent_stale_events", 0))
-    state_lost = 0
-    for c in coordinators:
-        add("state", c["rejected"])
-        stale += int(c.get("lost_events", 0))
-        state_lost -= int(c["rejected"].get("injected-loss", 0))
-        injected += int(c["rejected"].get("injected-loss", 0))
-        for vid, ranges in c["state_seqs"].items():
-            inj = sum(int(r["dropped_out"]) for r in vehicles.get(vid, ()))
-            expected = sum(int(b) - int(a) + 1 for _e, a, b, _n in ranges)
-            got = sum(int(n) for *_x, n in ranges)
-            state_lost += expected - got - inj
-    state_lost = max(0, state_lost)
-    link = _plant_link(vehicles, plants, add)
-    sent += link["sent_schedules"] + link["sent_poses"]
-    injected += link["injected"]
-    stale += link["lost_events"]
-    lat = np.asarray(latency, dtype=float)
-    return {
-        "messages_sent": sent,
-        "messages_lost": lost + state_lost + link["lost_schedules"] + link["lost_poses"],
-        "messages_lost_params": lost,
-        "messages_superseded_params": superseded,
-        "messages_lost_states": state_lost,
-        "messages_lost_schedules": link["lost_schedules"],
-        "messages_lost_poses": link["lost_poses"],
-        "messages_sent_schedules": link["sent_schedules"],
-        "messages_sent_poses": link["sent_poses"],
-        "messages_dropped_injected": injected,
-        "messages_rejected": dict(sorted(rejected.items())),
-        "param_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-        "param_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
-        "safe_mode_events": safe,
-        "stale_events": stale,
-    }
-
-
-def _plant_link(
-    vehicles: Mapping[str, Sequence[Report]],
-    plants: Sequence[Report],
-    add: Any,
-) -> dict[str, int]:
-    """The vehicles' schedules to the plant and the plant's poses to them (counted as the
-    parameter and state messages are: within the seq range a receiver got, less the drops)."""
-    out = dict.fromkeys(
-        ("sent_schedules", "sent_poses", "lost_schedules", "lost_poses", "injected", "lost_events"),
-        0,
-    )
-    links = {
-        (vid, int(r["plant_link"]["epoch"])): r["plant_link"]
-        for vid, rs in vehicles.items()
-        for r in rs
-        if r.get("plant_link")
-    }
-    dropped_poses: dict[tuple[int, str], set[int]] = {}
-    for p in plants:
-        out["sent_poses"] += int(p["sent"])
-        out["injected"] += int(p["dropped_out"])
-        for vid, seqs in p["dropped_seqs"].items():
-            dropped_poses[(int(p["epoch"]), vid)] = set(seqs)
-        inj = int(p["gate_rejected"].get("injected-loss", 0))
-        out["injected"] += inj
-        add("schedule", p["gate_rejected"])
-        add("schedule", p["rejected"])
-        lost = -inj
-        for vid, ranges in p["schedule_seqs"].items():
-            for epoch, lo, hi, n in ranges:
-                gone = set(links.get((vid, int(epoch)), {}).get("schedule_dropped_seqs", ()))
-                lost += sum(1 for q in range(int(lo), int(hi) + 1) if q not in gone) - int(n)
-        out["lost_schedules"] += max(0, lost)
-    for (vid, _e), lk in links.items():
-        out["sent_schedules"] += int(lk["schedules_sent"])
-        out["injected"] += int(lk["schedules_dropped_out"])
-        inj = int(lk["pose_gate_rejected"].get("injected-loss", 0))
-        out["injected"] += inj
-        out["lost_events"] += int(lk["lost_events"])
-        add("pose", lk["pose_gate_rejected"])
-        add("pose", lk["pose_rejected"])
-        expected = 0
-        for epoch, lo, hi, _n in lk["pose_seqs"]:
-            gone = dropped_poses.get((int(epoch), vid), set())
-            expected += sum(1 for q in range(int(lo), int(hi) + 1) if q not in gone)
-        got = sum(int(q[3]) for q in lk["pose_seqs"])
-        out["lost_poses"] += max(0, expected - got - inj)
-    return out

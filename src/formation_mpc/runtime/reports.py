@@ -58,6 +58,7 @@ class VehicleReport:
     goal: FloatArray
     sent: int = 0  # state messages sent (including those dropped by loss injection)
     dropped_out: int = 0  # state messages dropped by the outgoing loss injection
+    dropped_seqs: tuple[int, ...] = ()  # their seqs
     gate_rejected: dict[str, int] | None = None  # parameter payloads rejected before queueing
     parent_gate_rejected: dict[str, int] | None = None  # parent states rejected before queueing
     flags: NDArray[np.int64] | None = None  # (T,) state flags of each tick
@@ -98,6 +99,7 @@ class VehicleReport:
             "gate_rejected": dict(self.gate_rejected or {}),
             "sent": self.sent,
             "dropped_out": self.dropped_out,
+            "dropped_seqs": list(self.dropped_seqs),
             "formation_evaluations": self.formation_evaluations,
             "outside_law": self.outside_law,
             "no_parent": self.no_parent,
@@ -150,6 +152,7 @@ class CoordinatorReport:
     docking_feasible: NDArray[np.bool_] | None = None  # (D,)
     dropped_seqs: tuple[int, ...] = ()  # seqs dropped by the outgoing loss injection
     state_seqs: dict[str, list[list[int]]] | None = None  # id -> [[epoch, lo, hi, count], ...]
+    state_superseded: dict[str, list[list[int]]] | None = None  # dropped for a newer one, same
     resumed: bool = False  # started from a --state-file checkpoint
     t_start: float = math.nan  # first period of the first incarnation (carried by checkpoints)
     holds: int = 0  # periods of fleet hold (a vehicle lost)
@@ -185,6 +188,7 @@ class CoordinatorReport:
             "t_start": None if math.isnan(self.t_start) else float(self.t_start),
             "dropped_seqs": list(self.dropped_seqs),
             "state_seqs": dict(self.state_seqs or {}),
+            "state_superseded": dict(self.state_superseded or {}),
             "log": {  # one entry per period (run --distributed rebuilds the run from it)
                 "sample_times": self.sample_times.tolist(),
                 "reference": self.reference.tolist(),
@@ -244,6 +248,7 @@ def vehicle_report(node: Any) -> VehicleReport:
         plant_link=None if node.remote is None else node.remote.counters(node.epoch),
         sent=node.sent,
         dropped_out=node.dropped_out,
+        dropped_seqs=tuple(node.dropped_seqs),
         formation_evaluations=node.formation_evaluations,
         outside_law=node.outside_law,
         no_parent=node.no_parent,

@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_mpc.errors import InputError
-from formation_mpc.onboard.filter import epoch_from_future
+from formation_mpc.onboard.filter import FilterSettings, epoch_from_future, seq_jumps
 from formation_mpc.onboard.messages import HEADER, MAGIC, VERSION
 
 __all__ = [
@@ -182,13 +182,23 @@ def decode_schedule(data: bytes | bytearray | memoryview) -> ScheduleMessage:
 
 
 def judge_schedule(
-    msg: ScheduleMessage, last: tuple[int, int] | None, now: float, max_age: float
+    msg: ScheduleMessage,
+    last: tuple[int, int] | None,
+    now: float,
+    max_age: float,
+    *,
+    last_time: float = -math.inf,
+    bounds: FilterSettings | None = None,
 ) -> str:
     """A schedule against the plant's clock: ``"accepted"`` or the reason.
 
     Rejected: a first switch more than ``max_age`` ahead of ``now`` (``from-future``) or behind
     it (``too-old``); an epoch (the vehicle's start, ms) from the future; an ``(epoch, seq)``
-    not newer than the last accepted one (``not-newer``; a restarted vehicle has a newer epoch).
+    not newer than the last accepted one (``not-newer``; a restarted vehicle has a newer epoch);
+    with ``bounds``, a seq further ahead of the last accepted one (received at ``last_time``)
+    than the vehicle can have sent (``seq-jump``,
+    :func:`~formation_mpc.onboard.filter.seq_jumps`): one stray schedule cannot become the
+    newest and shut out the genuine ones.
     """
     if msg.start > now + max_age:
         return "from-future"
@@ -198,4 +208,6 @@ def judge_schedule(
         return "epoch-from-future"
     if last is not None and (msg.epoch, msg.seq) <= last:
         return "not-newer"
+    if bounds is not None and seq_jumps(msg.epoch, msg.seq, last, last_time, now, bounds):
+        return "seq-jump"
     return "accepted"

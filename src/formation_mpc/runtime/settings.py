@@ -96,3 +96,4 @@ class VehicleConfig:
     children: tuple[str, ...] = ()  # the children's ids (they read this vehicle's state)
     slot_tolerance: float = math.inf  # farther from its goal slot it never reports PARKED
     evaluation: str = "reference"  # k^A at the reference's state, or "own": at its own
+    fleet_size: int | None = None  # vehicles in the fleet (a parameter's target is below it)

@@ -115,7 +115,7 @@ class VehicleNode:
         self.pose[2] = _rewrap(self.pose[2], self.gh)
         self.filter = ParameterFilter(self.settings.filter, vehicle=self.index)
         rs = self.settings
-        gate = Gate("params", keys, run=run, bounds=rs.filter, clock=clock)
+        gate = Gate("params", keys, run=run, fleet=config.fleet_size, bounds=rs.filter, clock=clock)
         self.params = bus.subscribe(params_key(run), gate=gate, loss=rs.loss_in)
         # on overflow only the newest of a target counts (the filter keeps the newest broadcast
         # and the newest own docking message): an older one is superseded, not lost
@@ -137,9 +137,12 @@ class VehicleNode:
             if config.parent_id is not None
             else None
         )
+        if self.parent_inbox is not None:  # only the parent's newest state counts
+            self.parent_inbox.supersede(lambda msg: msg.vehicle)
         self.receivers = (COORDINATOR, *config.children)
         self._out_rng = np.random.default_rng(rs.loss_seed)
         self.sent = self.dropped_out = 0
+        self.dropped_seqs: list[int] = []  # states dropped by the outgoing loss injection
         self.state_rejected: dict[str, int] = {}
         self.max_periods = rs.filter.max_periods(config.controller.delta)
         bus.declare_alive("vehicle", config.vehicle_id, run=run)
@@ -287,9 +290,11 @@ class VehicleNode:
         """Authenticated, decoded messages only (the gate ran in the callback); bounded count."""
         for r in self.params.drain():
             msg = r.message
-            q = self._param_seqs.setdefault(msg.epoch, [msg.seq, msg.seq, 0])
-            q[0], q[1], q[2] = min(q[0], msg.seq), max(q[1], msg.seq), q[2] + 1
-            if self.filter.offer(msg, r.time) == "accepted":
+            why = self.filter.offer(msg, r.time)
+            if why not in ("not-newer", "seq-jump", "epoch-future"):  # stretches no seq range
+                q = self._param_seqs.setdefault(msg.epoch, [msg.seq, msg.seq, 0])
+                q[0], q[1], q[2] = min(q[0], msg.seq), max(q[1], msg.seq), q[2] + 1
+            if why == "accepted":
                 self._latency.append(r.time - msg.send_time)
         if self.parent_inbox is not None:
             s = self.settings
@@ -471,6 +476,7 @@ class VehicleNode:
         self.sent += 1
         if self.settings.loss_out > 0.0 and self._out_rng.random() < self.settings.loss_out:
             self.dropped_out += 1
+            self.dropped_seqs.append(self.seq)
             return
         data = frame if self.keys is None else self.keys.seal(frame, self.receivers)
         self.bus.publish(state_key(self.run_id, self.vehicle_id), data)
