@@ -15,10 +15,14 @@ and TLS framing included).
 
 Run::
 
-    python benchmarks/bench_runtime.py [--vehicles-rows 4 --vehicles-columns 5]
-        [--duration 30] [--no-netns] [--out benchmarks/RESULTS_runtime.md]
+    python benchmarks/bench_runtime.py [--rows 4] [--columns 5] [--duration 30] [--no-netns]
+        [--out FILE]
 
-Takes about 3 minutes on 2 cores (two runs of 22 processes; start-up included).
+``--rows`` × ``--columns``: the vehicles' tree (``examples/scenarios/make_tree_100.py``);
+``--out``: where the results table (Markdown) is written, default
+``<temp dir>/fmpc-bench-runtime.md`` — never into the checkout unless asked (e.g. ``--out
+benchmarks/RESULTS_runtime.md``); the table and the figures are printed too. Takes about
+3 minutes on 2 cores (two runs of 22 processes; start-up included).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 TICKS = os.sysconf("SC_CLK_TCK")
+DEFAULT_OUT = Path(tempfile.gettempdir()) / "fmpc-bench-runtime.md"
 
 
 def _cpu_s(pid: int) -> float | None:
@@ -154,6 +159,7 @@ def run_once(
         "messages_sent": comm["messages_sent"],
         "messages_lost": comm["messages_lost"],
         "messages_superseded_params": comm["messages_superseded_params"],
+        "messages_superseded_states": comm["messages_superseded_states"],
         "schedules_per_vehicle_per_s": comm["messages_sent_schedules"] / n / duration,
         "messages_rejected": comm["messages_rejected"],
         "safe_mode_events": comm["safe_mode_events"],
@@ -166,12 +172,14 @@ def run_once(
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rows", type=int, default=4)
-    ap.add_argument("--columns", type=int, default=5)
-    ap.add_argument("--duration", type=float, default=30.0)
-    ap.add_argument("--no-netns", action="store_true")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "RESULTS_runtime.md")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
+    ap.add_argument("--rows", type=int, default=4, help="rows of the vehicles' tree")
+    ap.add_argument("--columns", type=int, default=5, help="columns of the vehicles' tree")
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds of each run")
+    ap.add_argument("--no-netns", action="store_true", help="not in a network namespace of its own")
+    ap.add_argument(
+        "--out", type=Path, default=DEFAULT_OUT, help=f"results table (default {DEFAULT_OUT})"
+    )
     args = ap.parse_args()
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from formation_mpc.formation.laws import compile_mode_laws
@@ -226,6 +234,7 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     args.out.write_text(text, encoding="utf-8")
     print(text)
+    print(f"written to {args.out}")
 
 
 if __name__ == "__main__":
