@@ -249,7 +249,7 @@ def build_cases(d: Path) -> list[dict]:
         ["onboard", "export-c", "default", "lead", "--out", "oc"],
         {"oc/fmpc_lead.c": "mine"}, ["oc/fmpc_lead.c"])  # fmt: skip
     add("vehicle --report over the user's file",
-        ["vehicle", "lead", "--report", "mine.json", "--duration", "1"],
+        ["vehicle", "lead", "--report", "mine.json", "--duration", "1", "--insecure"],
         {"mine.json": "mine"}, ["mine.json"])  # fmt: skip
     add("sweep --out onto a user's folder", ["sweep", "plan.toml", "--out", "mine", "--inline"],
         {"plan.toml": '[sweep]\nscenario = "default"\n[grid]\n"trajectory.alpha" = [0.7]\n',

@@ -240,7 +240,7 @@ def test_port_in_use_is_one_line_and_exit_2(tmp_path: Path) -> None:
         port = sock.getsockname()[1]
         done = subprocess.run(
             [sys.executable, "-c", "from formation_mpc.cli import main; main()",
-             "coordinator", "--port", str(port), "--duration", "5"],
+             "coordinator", "--port", str(port), "--duration", "5", "--insecure"],
             capture_output=True, text=True, timeout=120, cwd=tmp_path,
             env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
         )  # fmt: skip
