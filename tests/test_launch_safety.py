@@ -193,10 +193,62 @@ def test_kill_9_of_the_launcher_leaves_no_process_and_the_next_start_reclaims(
     assert not work.exists()  # ... the next start did
 
 
+def _run_id_of(work: Path) -> str:
+    """The ``--run`` of the coordinator started in ``work`` (from its command line)."""
+    for pid in _fleet_pids(str(work)):
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+        if "coordinator" in argv and "--run" in argv:
+            return argv[argv.index("--run") + 1]
+    raise AssertionError(f"no coordinator runs in {work}")
+
+
+def _outsider(port: int, run: str, n: int) -> int:
+    """A plain-TCP Zenoh peer that knows the run's exact keys and publishes ``n`` forged
+    parameter messages (a newer epoch, a matrix that drives away) on them; returns what a
+    second plain peer beside it received on ``formation/**`` (the forger's own puts included,
+    as Zenoh routes them between the two: that this is ``n`` shows the puts were made; the
+    fleet's traffic would come on top)."""
+    import zenoh
+
+    from formation_mpc.onboard.messages import ParameterMessage, encode
+    from formation_mpc.runtime.bus import params_key
+    from formation_mpc.runtime.launch import free_port
+
+    def config(listen: list[str], connect: list[str]) -> zenoh.Config:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        return conf
+
+    ear_at = f"tcp/127.0.0.1:{free_port()}"
+    heard: list[int] = []
+    with (
+        zenoh.open(config([ear_at], [f"tcp/127.0.0.1:{port}"])) as ear,
+        zenoh.open(config([], [f"tcp/127.0.0.1:{port}", ear_at])) as z,
+    ):  # a listener apart from the forger, linked to it
+        time.sleep(0.5)  # the forger's link to the ear
+        ear.declare_subscriber("formation/**", lambda sample: heard.append(1))
+        for seq in range(n):
+            now = time.time()
+            forged = ParameterMessage(
+                epoch=int(now * 1000) + 1, seq=seq, send_time=now, sample_time=now,
+                matrix=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0), state=(0.0, 0.0, 0.0),
+                mode=0, target=-1, flags=0,
+            )  # fmt: skip
+            z.put(params_key(run), encode(forged))
+            time.sleep(0.01)
+    return len(heard)
+
+
 def test_a_second_fleet_on_a_taken_port_starts_nothing(tmp_path: Path) -> None:
     """A second ``run --distributed`` on the first one's port: its coordinator finds the port
-    taken before any other of its processes starts (exit 2, one line); the first fleet's run
-    goes on untouched: every vehicle ends in its slot, nothing lost or rejected."""
+    taken before any other of its processes starts (exit 2, one line); an outsider on plain TCP
+    with the first run's exact keys gets nothing in or out (the default run is TLS-only: the
+    takeover, strand and hijack attacks of plain mode need ``--insecure``); the first fleet's
+    run goes on untouched: every vehicle ends in its slot, nothing lost or rejected (the
+    outsider's packets reach no gate)."""
     from formation_mpc.runtime.launch import free_port
 
     port = free_port()
@@ -224,6 +276,8 @@ def test_a_second_fleet_on_a_taken_port_starts_nothing(tmp_path: Path) -> None:
         assert not (tmp_path / "second").exists()
         kept = Path(line.rsplit("(logs kept in ", 1)[1].rstrip(")"))
         assert sorted(p.name for p in kept.glob("*.log")) == ["coordinator.log"]  # nobody else
+        first_work = next(work.glob(f"{WORKDIR_PREFIX}*"))
+        assert _outsider(port, _run_id_of(first_work), 200) == 200  # its own, nothing of the fleet
         stdout, stderr = first.communicate(timeout=240)
     finally:
         if first.poll() is None:
