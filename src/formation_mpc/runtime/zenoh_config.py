@@ -17,7 +17,32 @@ from typing import Any
 
 from formation_mpc.errors import InputError
 
-__all__ = ["ZenohSettings", "parse_peer"]
+__all__ = [
+    "FLOOD_DEFAULTS",
+    "FLOOD_LIMITS",
+    "TLS_HANDSHAKE_TIMEOUT_MS",
+    "ZenohSettings",
+    "parse_peer",
+]
+
+#: Zenoh 1.x's defaults of the settings below (DEFAULT_CONFIG.json5), as before issue 18.
+FLOOD_DEFAULTS = {
+    "transport/unicast/accept_timeout": "10000",
+    "transport/unicast/accept_pending": "100",
+    "transport/unicast/max_sessions": "1000",
+    "transport/unicast/max_links": "1",
+}
+#: With keys: a link that has not finished Zenoh's handshake 2 s after its TLS handshake is
+#: dropped (a fleet member needs milliseconds), at most 100 of them pending, 256 sessions.
+FLOOD_LIMITS = {
+    "transport/unicast/accept_timeout": "2000",
+    "transport/unicast/accept_pending": "100",
+    "transport/unicast/max_sessions": "256",
+    "transport/unicast/max_links": "1",
+}
+#: A TLS handshake not done within 2 s is dropped (Zenoh's default 10 s), set on every TLS
+#: listen endpoint (``#tls_handshake_timeout_ms=``, a link option of zenoh-link-tls).
+TLS_HANDSHAKE_TIMEOUT_MS = 2000
 
 
 def _check_endpoint(endpoint: str, secure: bool) -> str:
@@ -107,7 +132,14 @@ class ZenohSettings:
         """The JSON5 values inserted into ``zenoh.Config`` (documented in docs/runtime.md)."""
         entries = {
             "mode": json.dumps("peer"),
-            "listen/endpoints": json.dumps(self.listen_endpoints),
+            "listen/endpoints": json.dumps(
+                self.listen_endpoints
+                if self.tls is None
+                else [
+                    f"{e}#tls_handshake_timeout_ms={TLS_HANDSHAKE_TIMEOUT_MS}"
+                    for e in self.listen_endpoints
+                ]
+            ),
             "connect/endpoints": json.dumps(self.connect_endpoints),
             "scouting/multicast/enabled": "false",
             "scouting/gossip/enabled": json.dumps(self.gossip),
@@ -125,6 +157,7 @@ class ZenohSettings:
                     "transport/link/tls/connect_private_key": json.dumps(str(t.private_key)),
                     "transport/link/tls/enable_mtls": "true",
                     "transport/link/tls/verify_name_on_connect": "false",
+                    **FLOOD_LIMITS,
                 }
             )
         if self.acl is not None:
