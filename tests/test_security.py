@@ -26,11 +26,13 @@ from formation_mpc.onboard.auth import AuthError, KeyRing, load_keyring
 from formation_mpc.onboard.filter import FilterSettings, ParameterFilter
 from formation_mpc.onboard.messages import PARAMETER_SIZE, ParameterMessage, StateMessage, encode
 from formation_mpc.runtime.bus import (
-    PARAMS_KEY,
+    DEFAULT_RUN,
     LocalHub,
     ZenohBus,
     ZenohSettings,
+    params_key,
     state_key,
+    state_keys,
     wait_for,
 )
 from formation_mpc.runtime.config import vehicle_config
@@ -43,6 +45,7 @@ from formation_mpc.scenario import parse_scenario
 from formation_mpc.scheme.config import Scenario
 
 IDS = ("coordinator", "v1", "v2")
+PARAMS = params_key(DEFAULT_RUN)
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +180,7 @@ def test_gate_does_not_record_an_implausible_authentic_message(keydir: Path) -> 
     epoch = int(clock[0] * 1000) - 5000  # started 5 s ago
 
     def offer(e: int, seq: int) -> object:
-        got = gate(PARAMS_KEY, coord.seal(encode(params(e, seq, clock[0])), ["v1", "v2"]))
+        got = gate(PARAMS, coord.seal(encode(params(e, seq, clock[0])), ["v1", "v2"]))
         return got if isinstance(got, str) else "queued"
 
     assert offer(epoch, 10) == "queued"
@@ -193,9 +196,9 @@ def test_gate_does_not_record_an_implausible_authentic_message(keydir: Path) -> 
     # a parent's state gate (a vehicle key holder) likewise
     sgate = Gate("state", coord, {"v1": 0}, clock=lambda: clock[0])
     frame = encode(StateMessage(2**64 - 1, 0, clock[0], 0, (0.0, 0.0, 0.0), clock[0]))
-    assert sgate(state_key("v1"), v1.seal(frame, ["coordinator"])) == "epoch-future"
+    assert sgate(state_key(DEFAULT_RUN, "v1"), v1.seal(frame, ["coordinator"])) == "epoch-future"
     frame = encode(StateMessage(epoch, 0, clock[0], 0, (0.0, 0.0, 0.0), clock[0]))
-    assert not isinstance(sgate(state_key("v1"), v1.seal(frame, ["coordinator"])), str)
+    assert not isinstance(sgate(state_key(DEFAULT_RUN, "v1"), v1.seal(frame, ["coordinator"])), str)
 
 
 def test_sample_time_attack_does_bounded_work(laws: ModeLaws) -> None:
@@ -206,7 +209,7 @@ def test_sample_time_attack_does_bounded_work(laws: ModeLaws) -> None:
     node = VehicleNode(vehicle_config(sc, "v1"), laws, hub.connect(), clock=lambda: t[0])
     attacker = hub.connect()
     epoch = int(t[0] * 1000) - 1000
-    attacker.publish(PARAMS_KEY, encode(params(epoch, 0, t[0], sample_time=t[0] - 1e7)))
+    attacker.publish(PARAMS, encode(params(epoch, 0, t[0], sample_time=t[0] - 1e7)))
     start = time.process_time()
     tick = node.step(t[0])
     assert time.process_time() - start < 5.0  # a bound against the hang, not a timing figure
@@ -228,13 +231,21 @@ def test_forged_parent_states_and_foreign_vehicles_rejected(keydir: Path, laws: 
     def state(time_: float, x: float, seq: int = 0) -> bytes:
         return encode(StateMessage(1, seq, t[0], 0, (x, 0.5, 0.0), time_))
 
-    bus.publish(state_key("v1"), state(t[0], 9.0))  # plain: an outsider
-    bus.publish(state_key("v1"), v2.seal(state(t[0], 9.0), ["coordinator"]))  # v2 forging v1
-    bus.publish(state_key("v1"), v1.seal(state(1e15, 9.0), ["coordinator"]))  # far future
-    bus.publish(state_key("v1"), v1.seal(state(1e15, 9.0), ["coordinator"]))  # replayed
+    bus.publish(state_key(DEFAULT_RUN, "v1"), state(t[0], 9.0))  # plain: an outsider
+    bus.publish(
+        state_key(DEFAULT_RUN, "v1"), v2.seal(state(t[0], 9.0), ["coordinator"])
+    )  # v2 forging v1
+    bus.publish(
+        state_key(DEFAULT_RUN, "v1"), v1.seal(state(1e15, 9.0), ["coordinator"])
+    )  # far future
+    bus.publish(
+        state_key(DEFAULT_RUN, "v1"), v1.seal(state(1e15, 9.0), ["coordinator"])
+    )  # replayed
     assert coord.missing_vehicles() == ("v1",)
     assert float(coord.measured[0, 0]) == sc.initial_poses[0, 0]
-    bus.publish(state_key("v1"), v1.seal(state(t[0], 0.25, 1), ["coordinator"]))  # genuine
+    bus.publish(
+        state_key(DEFAULT_RUN, "v1"), v1.seal(state(t[0], 0.25, 1), ["coordinator"])
+    )  # genuine
     assert coord.missing_vehicles() == ()
     assert float(coord.measured[0, 0]) == 0.25
     rej = coord.report().rejected
@@ -244,13 +255,17 @@ def test_forged_parent_states_and_foreign_vehicles_rejected(keydir: Path, laws: 
 def test_per_sender_inbox_keeps_every_genuine_message() -> None:
     """A flood on one sender's key fills only its own queue (64), never another's."""
     hub = LocalHub()
-    inbox = hub.connect().subscribe("formation/vehicle/*/state", gate=Gate("state", None))
+    inbox = hub.connect().subscribe(
+        state_keys(DEFAULT_RUN), gate=Gate("state", None, {"a": 0, "b": 1})
+    )
     pub = hub.connect()
     for i in range(5):
-        pub.publish(state_key("a"), encode(StateMessage(1, i, 1.0, 0, (0, 0, 0), 1.0 + i)))
+        pub.publish(
+            state_key(DEFAULT_RUN, "a"), encode(StateMessage(1, i, 1.0, 0, (0, 0, 0), 1.0 + i))
+        )
     for i in range(10_000):
-        pub.publish(state_key("b"), encode(StateMessage(1, i, 1.0, 1, (0, 0, 0), 1.0)))
-        pub.publish(state_key("b"), bytes(random.Random(i).randbytes(80)))
+        pub.publish(state_key(DEFAULT_RUN, "b"), encode(StateMessage(1, i, 1.0, 1, (0, 0, 0), 1.0)))
+        pub.publish(state_key(DEFAULT_RUN, "b"), bytes(random.Random(i).randbytes(80)))
     got = inbox.drain()
     assert [r.message.seq for r in got if r.sender == "a"] == [0, 1, 2, 3, 4]
     assert sum(r.sender == "b" for r in got) == 64
@@ -312,11 +327,11 @@ def test_flood_of_50000_junk_packets_loses_no_genuine_parameter_message(keydir: 
         ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,))) as good,
         ZenohBus(ZenohSettings(listen_ports=(0,), connect_ports=(port,))) as bad,
     ):
-        inbox = rx.subscribe(PARAMS_KEY, gate=Gate("params", v1))
+        inbox = rx.subscribe(PARAMS, gate=Gate("params", v1))
         epoch = time.time_ns() // 1_000_000
         probe = coord.seal(encode(params(epoch, 0, time.time())), ["v1"])
-        assert wait_for(lambda: (good.publish(PARAMS_KEY, probe), inbox.wait(0.05))[1], 10.0)
-        assert wait_for(lambda: (bad.publish(PARAMS_KEY, b"x"), inbox.rejected)[1], 10.0)
+        assert wait_for(lambda: (good.publish(PARAMS, probe), inbox.wait(0.05))[1], 10.0)
+        assert wait_for(lambda: (bad.publish(PARAMS, b"x"), inbox.rejected)[1], 10.0)
         inbox.drain()
         rng = random.Random(9)
         replay = probe
@@ -331,7 +346,7 @@ def test_flood_of_50000_junk_packets_loses_no_genuine_parameter_message(keydir: 
         def genuine_payload(k: int) -> bytes:
             return coord.seal(encode(params(epoch, k, time.time())), ["v1"])
 
-        flood(inbox, bad, good, PARAMS_KEY, junk, genuine_payload, 0.13, min_genuine=20)
+        flood(inbox, bad, good, PARAMS, junk, genuine_payload, 0.13, min_genuine=20)
 
 
 def test_vehicle_process_with_keys_under_attack_exits_on_sigterm(
@@ -362,7 +377,10 @@ def test_vehicle_process_with_keys_under_attack_exits_on_sigterm(
             ZenohBus(ZenohSettings(listen_ports=(c_port,), tls=tls_c, acl=acl)) as bus,
             ZenohBus(ZenohSettings(connect_ports=(c_port,), tls=tls_2, acl=acl)) as bus2,
         ):
-            states = bus.subscribe(state_key("v1"), gate=Gate("state", ring(keydir, "coordinator")))
+            states = bus.subscribe(
+                state_key(DEFAULT_RUN, "v1"),
+                gate=Gate("state", ring(keydir, "coordinator"), {"v1": 0}),
+            )
             coord = Coordinator(one(), laws, bus, keys=ring(keydir, "coordinator"))
             assert wait_for(lambda: states.received > 0 or proc.poll() is not None, 30.0)
             assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
@@ -381,8 +399,8 @@ def test_vehicle_process_with_keys_under_attack_exits_on_sigterm(
                 encode(params(coord.epoch, 1, now, sample_time=now - 1e7)),
             ]
             for a in attacks:  # v2 forges them; ACL drops its puts on formation/params
-                bus2.publish(PARAMS_KEY, v2.seal(a, ["v1"]))
-                bus2.publish(state_key("v1"), v2.seal(a[:80], ["coordinator"]))
+                bus2.publish(PARAMS, v2.seal(a, ["v1"]))
+                bus2.publish(state_key(DEFAULT_RUN, "v1"), v2.seal(a[:80], ["coordinator"]))
             rep = coord.run(2.0)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=1.0)  # the issue's bound: exit on SIGTERM within 1 s
