@@ -133,9 +133,10 @@ def test_non_loopback_listen_without_keys_is_refused() -> None:
     """No silent insecure mode: another interface needs --keys (one line, exit 2)."""
     proc = subprocess.run(
         [sys.executable, "-m", "formation_mpc.cli", "coordinator", "--listen", "0.0.0.0",
-         "--wait", "0", "--duration", "1"],
+         "--insecure", "--wait", "0", "--duration", "1"],
         capture_output=True, text=True, timeout=120,
         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
     )  # fmt: skip
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.startswith("error: ") and proc.stderr.count("\n") == 1, proc.stderr
+    assert "is not loopback: other interfaces need --keys" in proc.stderr

@@ -3,7 +3,7 @@
 :class:`FirmwareVehicle` is a runtime vehicle (:class:`formation_mpc.runtime.vehicle_node.
 VehicleNode`: the plant stand-in, the measurement, the state publication with its tags) whose
 control is the C program ``firmware_loop.c`` over a pipe: every tick it hands the firmware the
-measured pose and the *raw* payloads that arrived on ``formation/params`` and on the parent's
+measured pose and the *raw* payloads that arrived on ``formation/<run>/params`` and on the parent's
 state key (tags and all; the firmware's own gate authenticates them) and applies the wheels the
 firmware answers. Works on any :class:`~formation_mpc.runtime.bus.Bus` (Zenoh or in-process).
 
@@ -21,7 +21,7 @@ import numpy as np
 
 from formation_mpc.onboard.auth import KeyRing
 from formation_mpc.onboard.modes import StateFlag
-from formation_mpc.runtime.bus import PARAMS_KEY, state_key
+from formation_mpc.runtime.bus import params_key, state_key
 from formation_mpc.runtime.reports import VehicleTick
 from formation_mpc.runtime.vehicle_node import VehicleNode
 
@@ -101,9 +101,10 @@ class FirmwareVehicle(VehicleNode):
     def __init__(self, *args: Any, firmware: Path, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.firmware = Firmware(firmware, self.keys, self.config.parent_id)
-        self.raw_params = self.bus.subscribe(PARAMS_KEY)
+        self.raw_params = self.bus.subscribe(params_key(self.run_id))
         pid = self.config.parent_id
-        self.raw_parent = self.bus.subscribe(state_key(pid)) if pid is not None else None
+        raw = None if pid is None else self.bus.subscribe(state_key(self.run_id, pid))
+        self.raw_parent = raw
 
     def step(self, now: float) -> VehicleTick:
         """The plant to ``now``, the firmware's step on the raw payloads, the state message."""

@@ -17,7 +17,7 @@ import numpy as np
 
 from formation_mpc.onboard.auth import KeyRing
 from formation_mpc.onboard.messages import ParameterMessage, StateMessage, encode
-from formation_mpc.runtime.bus import PARAMS_KEY, state_key
+from formation_mpc.runtime.bus import DEFAULT_RUN, params_key, state_key
 from formation_mpc.runtime.gate import Gate
 from onboard_c import records as rec
 
@@ -161,7 +161,7 @@ def python_verdicts(
         Gate("params", ring, clock=now),
         Gate("state", ring, {parent: parent_column}, clock=now),
     )
-    keys = (PARAMS_KEY, state_key(parent))
+    keys = (params_key(DEFAULT_RUN), state_key(DEFAULT_RUN, parent))
     out: list[Any] = []
     for ch, data in cases:
         got = gates[ch](keys[ch], data)

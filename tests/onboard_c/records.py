@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_mpc.runtime.bus import PARAMS_KEY, LocalHub, state_key
+from formation_mpc.runtime.bus import DEFAULT_RUN, LocalHub, params_key, state_key
 
 STEP_OUT = struct.Struct("<i2d2d2ddI")
 PROP_OUT = struct.Struct("<i3d2dd")
@@ -154,7 +154,7 @@ class ReferenceVehicle:
             clock=lambda: self.now,
             keys=keys,
         )
-        self.parent_key = state_key(config.parent_id) if config.parent_id else None
+        self.parent_key = state_key(DEFAULT_RUN, config.parent_id) if config.parent_id else None
 
     def step(
         self, now: float, pose: Any, params: bytes | None, parent: bytes | None
@@ -162,7 +162,7 @@ class ReferenceVehicle:
         """(flags, wheels 2, trajectory 2, formation 2, trajectory stop) after one tick."""
         self.now = now
         if params:
-            self.coordinator.publish(PARAMS_KEY, params)
+            self.coordinator.publish(params_key(DEFAULT_RUN), params)
         if parent and self.parent_key:
             self.parent.publish(self.parent_key, parent)
         n = self.node

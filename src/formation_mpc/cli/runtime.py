@@ -240,7 +240,7 @@ def coordinator(
 
     It drives nobody until every vehicle of the scenario has sent an authenticated state
     (``--wait`` > 0; a vehicle missing then is an error naming it); ``--wait 0`` starts at once
-    (a restart that resumes a running fleet: a vehicle never heard from holds the fleet).
+    without that check (a restart that resumes a fleet already running).
     """
     from formation_mpc.errors import InputError
     from formation_mpc.runtime.bus import ZenohBus

@@ -72,6 +72,7 @@ def _config_dict(c: VehicleConfig) -> dict[str, Any]:
         "children": list(c.children),
         "slot_tolerance": None if math.isinf(c.slot_tolerance) else c.slot_tolerance,
         "evaluation": c.evaluation,
+        "fleet_size": c.fleet_size,
     }  # fmt: skip
 
 
@@ -153,9 +154,14 @@ def _vehicle(d: Any) -> VehicleConfig:
     evaluation = _text(d, "evaluation", w)
     if evaluation not in ("reference", "own"):
         raise InputError("vehicle.evaluation", f"expected 'reference' or 'own', got {evaluation!r}")
+    fleet = d.get("fleet_size")  # older bundles have none: the target is then not bounded
+    fleet_size = None if fleet is None else _integer(d, "fleet_size", w, 1)
+    index = _integer(d, "index", w, 0)
+    if fleet_size is not None and index >= fleet_size:
+        raise InputError("vehicle.index", f"must be below fleet_size {fleet_size}, got {index}")
     return VehicleConfig(
         vehicle_id=str(_text(d, "vehicle_id", w)),
-        index=_integer(d, "index", w, 0),
+        index=index,
         parent=_integer(d, "parent", w, -1),
         parent_id=_text(d, "parent_id", w, optional=True),
         controller=ControllerConfig(
@@ -173,6 +179,7 @@ def _vehicle(d: Any) -> VehicleConfig:
         children=tuple(children),
         slot_tolerance=math.inf if tolerance is None else _number(d, "slot_tolerance", w),
         evaluation=evaluation,
+        fleet_size=fleet_size,
     )
 
 

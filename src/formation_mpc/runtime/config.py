@@ -74,4 +74,5 @@ def vehicle_config(
         children=tuple(tree.ids[j] for j in range(len(tree.ids)) if tree.parent_index[j] == k),
         slot_tolerance=float(scenario.slot_tolerance),
         evaluation=opts.evaluation,
+        fleet_size=len(tree.ids),
     )
