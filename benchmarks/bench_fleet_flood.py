@@ -52,7 +52,7 @@ def flood(port: int, n: int, seconds: float) -> int:
     return made
 
 
-def one_run(work: Path, connects: int) -> dict[str, float | int | bool]:
+def one_run(work: Path, connects: int) -> dict[str, float | int | bool | str]:
     """One ``run --distributed``; with ``connects`` > 0 the flood at the coordinator's start."""
     tmp = work / "tmp"
     tmp.mkdir(parents=True)
@@ -81,8 +81,11 @@ def one_run(work: Path, connects: int) -> dict[str, float | int | bool]:
     out, err = proc.communicate(timeout=600)
     if flooder is not None:
         flooder.join()
-    if proc.returncode != 0:
-        raise SystemExit(f"run --distributed failed ({proc.returncode}): {err[-400:]}")
+    if proc.returncode != 0:  # a fleet that did not start: its one line is the result
+        return {
+            "start_s": float("nan"), "connected": made[0] if made else 0, "converged": False,
+            "slot": float("nan"), "lost": -1, "error": err.strip().splitlines()[-1][:300],
+        }  # fmt: skip
     m = json.loads(out)
     return {
         "start_s": stages.get("started", float("nan")),
@@ -90,6 +93,7 @@ def one_run(work: Path, connects: int) -> dict[str, float | int | bool]:
         "converged": bool(m["converged"]),
         "slot": float(m["final_slot_error_max"]),
         "lost": int(m["messages_lost"]),
+        "error": "",
     }
 
 
@@ -116,9 +120,11 @@ def main(argv: list[str] | None = None) -> int:
                     f"| {k + 1} | {name} | {r['connected']} | {r['start_s']:.2f} | {extra} "
                     f"| {'yes' if r['converged'] else 'no'} | {r['slot']:.4f} | {r['lost']} |"
                 )
+                if r["error"]:
+                    lines.append(f"|  | did not start: `{r['error']}` |  |  |  |  |  |  |")
                 print(lines[-1], flush=True)
-    med = statistics.median(excess)
-    body = [*lines, "", f"Median start-up excess under the flood: {med:.2f} s."]
+    med = statistics.median(excess)  # nan where a flooded fleet did not start at all
+    body = [*lines, "", f"Median start-up excess under the flood: {med:.2f} s (nan: none started)."]
     run = f"default scenario, keyed, {args.runs} repeats of quiet + flooded; "
     text = results_text("A keyed fleet started under a connection flood", run, body)
     if args.out is not None:

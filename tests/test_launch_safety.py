@@ -320,9 +320,11 @@ def test_reclaim_removes_only_dead_unkept_work_folders(tmp_path: Path) -> None:
     assert (live.stat().st_mode & 0o777) == 0o700
 
 
-def test_a_process_whose_launcher_dies_stops(tmp_path: Path) -> None:
-    """:func:`watch_parent` in a process whose parent is SIGKILLed: its stop is set at once and
-    it exits by itself (here its loop ends on the stop: exit 0) within 2 s."""
+@pytest.mark.parametrize("wrapper", [[], ["timeout", "120"]], ids=["exec", "forking-wrapper"])
+def test_a_process_whose_launcher_dies_stops(tmp_path: Path, wrapper: list[str]) -> None:
+    """:func:`watch_parent` in a process whose launcher is SIGKILLed: its stop is set at once
+    and it exits by itself (here its loop ends on the stop: exit 0) within 2 s; started through
+    a wrapper that forks (``timeout``), it is not stopped while the launcher lives."""
     child_code = (
         "import threading, sys, time\n"
         "from formation_mpc.runtime.lifetime import watch_parent\n"
@@ -332,8 +334,9 @@ def test_a_process_whose_launcher_dies_stops(tmp_path: Path) -> None:
     )
     parent_code = (
         "import os, subprocess, sys, time\n"
-        "env = {**os.environ, 'FMPC_PARENT_PID': str(os.getpid())}\n"
-        f"c = subprocess.Popen([sys.executable, '-c', {child_code!r}], env=env)\n"
+        "from formation_mpc.runtime.lifetime import parent_token\n"
+        "env = {**os.environ, 'FMPC_PARENT_PID': parent_token()}\n"
+        f"c = subprocess.Popen([*{wrapper!r}, sys.executable, '-c', {child_code!r}], env=env)\n"
         "print(c.pid, flush=True); time.sleep(120)\n"
     )
     parent = subprocess.Popen(
@@ -341,8 +344,12 @@ def test_a_process_whose_launcher_dies_stops(tmp_path: Path) -> None:
     )
     try:
         assert parent.stdout is not None
-        child = int(parent.stdout.readline())
-        time.sleep(1.0)  # the child's watcher runs
+        first = int(parent.stdout.readline())  # the child, or the wrapper around it
+        assert parent.stdout.readline().strip() == "ready"  # the child's watcher runs
+        kids = Path(f"/proc/{first}/task/{first}/children").read_text().split()
+        child = int(kids[0]) if wrapper else first
+        time.sleep(1.5)
+        assert process_start(child) is not None and not _zombie(child)  # not stopped early
         parent.send_signal(signal.SIGKILL)
         parent.wait(10)
         t0 = time.monotonic()

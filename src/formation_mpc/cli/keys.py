@@ -19,7 +19,10 @@ CaDirOpt = Annotated[
 
 
 def _ca_dir(directory: Path, ca_dir: Path | None) -> Path:
-    return ca_dir if ca_dir is not None else directory.with_name(directory.name + ".ca")
+    if ca_dir is not None:
+        return ca_dir
+    d = directory.absolute()  # "." has no name to put ".ca" after
+    return d.with_name(d.name + ".ca")
 
 
 @app.command("init")

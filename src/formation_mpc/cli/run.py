@@ -1,9 +1,11 @@
-"""``formation-mpc run --distributed [SCENARIO] --out DIR [--keys DIR] [--json]``.
+"""``formation-mpc run --distributed [SCENARIO] --out DIR [--keys DIR | --insecure] [--json]``.
 
 Starts the coordinator, one process per vehicle and the plant stand-in (``formation-mpc plant``:
 the robots, every vehicle's exact plant in real time with the scenario's disturbances, driven by
-the vehicles' timed wheel schedules) on this machine (loopback; with ``--keys``
-over TLS with mutual authentication, access control and message tags), runs the scenario for
+the vehicles' timed wheel schedules) on this machine (loopback), over TLS with mutual
+authentication, access control and message tags: with the run's own new keys unless ``--keys``
+names a fleet's, plain only with ``--insecure`` (warned); the fleet starts whole or not at all
+(:meth:`~formation_mpc.runtime.launch.Fleet.start_all`). It runs the scenario for
 its duration (or ``--duration``) in real time, stops every process (SIGTERM, SIGKILL after
 ``--kill-after`` s; nothing is left running) and writes into ``DIR`` the ``metrics.json`` of
 ``simulate`` (the same keys, computed by the same function from the processes' records) plus
@@ -179,7 +181,10 @@ def run(
                 rc = fleet.wait_coordinator(wait + t_run + 60.0)
                 time.sleep(0.3)  # the vehicles' last ticks of the final period
                 codes = fleet.stop()
-            if rc is None or rc != 0:
+            if rc is None:
+                bound = wait + t_run + 60.0
+                raise StartError(COORDINATOR_NAME, f"did not finish within {bound:g} s")
+            if rc != 0:
                 raise StartError(COORDINATOR_NAME, fleet.cause(COORDINATOR_NAME))
         except StartError as exc:  # the processes' logs stay for the user, the keys do not
             kept = keep_logs(work)

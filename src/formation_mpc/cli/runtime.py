@@ -220,7 +220,12 @@ def coordinator(
         int | None, typer.Option("--epoch", help="Epoch (default: now in ms; a restart is newer).")
     ] = None,
     wait: Annotated[
-        float, typer.Option("--wait", help="Wait this long for every vehicle to be alive (s).")
+        float,
+        typer.Option(
+            "--wait",
+            help="Wait this long for every vehicle's authenticated state; one missing then is "
+            "an error (0: start at once, for a restart).",
+        ),
     ] = 30.0,
     cache_dir: CacheOpt = None,
     report: ReportOpt = None,

@@ -69,7 +69,7 @@ _CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
 def _chunk(value: str, field: str) -> str:
-    if not isinstance(value, str) or not _CHUNK.match(value):
+    if not isinstance(value, str) or not _CHUNK.fullmatch(value):
         raise InputError(field, f"must be letters, digits, '_' or '-', got {value!r}")
     return value
 

@@ -385,7 +385,8 @@ class Coordinator:
     def wait_for_vehicles(
         self, timeout: float, stop: Event | None = None, poll: float = 0.05
     ) -> tuple[str, ...]:
-        """Wait up to ``timeout`` seconds for every vehicle's token; returns those still missing."""
+        """Wait up to ``timeout`` seconds for every vehicle's authenticated state
+        (:meth:`missing_vehicles`); returns those still missing."""
         end = time.monotonic() + timeout
         while self.missing_vehicles() and time.monotonic() < end:
             if stop is not None and stop.is_set():

@@ -381,8 +381,15 @@ def rotate_keys(
         if not path.is_file():
             raise InputError("--ca-dir", f"{path} not found")
         check_private(path)
-        ca_key = serialization.load_pem_private_key(path.read_bytes(), None)
-        ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+        try:
+            ca_key = serialization.load_pem_private_key(path.read_bytes(), None)
+        except (ValueError, TypeError) as exc:  # corrupt, or protected by a password
+            why = f"{path}: not an unencrypted PEM private key ({exc})"
+            raise InputError("--ca-dir", why) from None
+        try:
+            ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+        except (OSError, ValueError) as exc:
+            raise InputError("DIR", f"{d / 'ca.pem'}: not a PEM certificate ({exc})") from None
         spki = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
         if ca_key.public_key().public_bytes(*spki) != ca.public_key().public_bytes(*spki):
             raise InputError("--ca-dir", f"{path} is not the key of {d / 'ca.pem'}")

@@ -40,7 +40,7 @@ from pathlib import Path
 from types import TracebackType
 
 from formation_mpc.errors import InputError
-from formation_mpc.runtime.lifetime import PARENT_ENV
+from formation_mpc.runtime.lifetime import PARENT_ENV, parent_token
 from formation_mpc.runtime.record import communication, distributed_result, read_trace
 from formation_mpc.scheme.config import Scenario
 from formation_mpc.scheme.coordinator import Scheme
@@ -129,9 +129,10 @@ class FleetPlan:
                 "--trace", str(self.workdir / f"plant-{incarnation}.trace"),
             ]  # fmt: skip
         elif name == COORDINATOR_NAME:
+            wait = self.wait if incarnation == 0 else 0.0  # a restart resumes a running fleet
             cmd = [
                 "coordinator", "--port", str(self.port), "--listen", self.host,
-                "--duration", repr(self.duration), "--wait", repr(self.wait),
+                "--duration", repr(self.duration), "--wait", repr(wait),
                 "--state-file", str(self.workdir / "coordinator.state.json"),
                 "--ready-file", str(self.ready_file),
             ]  # fmt: skip
@@ -197,6 +198,7 @@ class _Child:
     name: str
     incarnation: int
     process: subprocess.Popen[bytes]
+    log_offset: int = 0
 
 
 class Fleet:
@@ -205,7 +207,7 @@ class Fleet:
     def __init__(self, plan: FleetPlan, env: Mapping[str, str] | None = None) -> None:
         self.plan = plan
         self.env = {
-            **os.environ, "OPENBLAS_NUM_THREADS": "1", **(env or {}), PARENT_ENV: str(os.getpid())
+            **os.environ, "OPENBLAS_NUM_THREADS": "1", **(env or {}), PARENT_ENV: parent_token()
         }  # fmt: skip
         self.children: list[_Child] = []
         plan.workdir.mkdir(parents=True, exist_ok=True)
@@ -217,11 +219,12 @@ class Fleet:
         n = sum(1 for c in self.children if c.name == name)
         argv = [*self.plan.argv(name, n), *extra]
         with (self.plan.workdir / f"{name}.log").open("ab") as log, _signals_deferred():
+            offset = log.tell()  # this incarnation's part of the log starts here
             proc = subprocess.Popen(
                 argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                 env=self.env, start_new_session=True,
             )  # fmt: skip
-            self.children.append(_Child(name, n, proc))
+            self.children.append(_Child(name, n, proc, offset))
         return proc.pid
 
     def start_all(self, timeout: float | None = None) -> None:
@@ -229,9 +232,11 @@ class Fleet:
 
         The coordinator first: it claims the port (a taken one fails the start before anything
         else runs) and reports ``listening``; then the plant (if any) and the vehicles. Returns
-        once the coordinator reports ``started`` (every vehicle sent an authenticated state).
-        A process that exits first raises :class:`StartError` naming it and its own error line
-        (from its log, which is kept); so does ``timeout`` (default: ``wait`` + 30 s).
+        once the coordinator reports ``started`` (every vehicle sent an authenticated state;
+        with ``wait`` 0 it does not wait, so that is at once). A process that exits first
+        raises :class:`StartError` naming it and its own error line (from this incarnation's
+        part of its log, which is kept); so does ``timeout`` (default: ``wait`` + 30 s). A
+        restarted coordinator (incarnation > 0) gets ``--wait 0``: it resumes a running fleet.
         """
         bound = self.plan.wait + 30.0 if timeout is None else timeout
         end = time.monotonic() + bound
@@ -271,7 +276,9 @@ class Fleet:
         """A dead child's own error line (its log's last ``error:`` line) and exit status."""
         rc = child.process.returncode
         try:
-            text = (self.plan.workdir / f"{child.name}.log").read_text("utf-8", errors="replace")
+            with (self.plan.workdir / f"{child.name}.log").open("rb") as f:
+                f.seek(child.log_offset)  # this incarnation's lines only
+                text = f.read().decode("utf-8", errors="replace")
         except OSError:
             text = ""
         lines = [ln.strip() for ln in text.splitlines() if ln.strip()]

@@ -1,13 +1,14 @@
 """A fleet's processes live no longer than their launcher, and its work folders are reclaimed.
 
-A launcher (:class:`~formation_mpc.runtime.launch.Fleet`) puts its PID in the environment of
-every child (:data:`PARENT_ENV`). A child started that way watches it (:func:`watch_parent`):
-once its parent is gone — ``kill -9`` of ``run --distributed`` included, where no handler of the
-launcher runs — the child's stop event is set, so its loop ends as on a SIGTERM (motors stopped,
-session closed, report written), and if it has not exited ``grace`` seconds later it ends itself
-with :data:`ORPHAN_EXIT`. Polling ``getppid`` (the parent's death re-parents the child) works
-from any thread of the launcher and through a command prefix that execs (``ip netns exec``),
-where ``PR_SET_PDEATHSIG`` would follow the spawning thread, not the process.
+A launcher (:class:`~formation_mpc.runtime.launch.Fleet`) puts its PID and that PID's start
+time in the environment of every child (:data:`PARENT_ENV`, :func:`parent_token`). A child
+started that way watches it (:func:`watch_parent`): once the launcher is gone (no such process,
+a zombie, or another process under a reused PID) — ``kill -9`` of ``run --distributed``
+included, where no handler of the launcher runs — the child's stop event is set, so its loop
+ends as on a SIGTERM (motors stopped, session closed, report written), and if it has not exited
+``grace`` seconds later it ends itself with :data:`ORPHAN_EXIT`. Watching the launcher by PID
+(not ``getppid``, not ``PR_SET_PDEATHSIG``) works from any thread of the launcher and through any
+command prefix, one that execs (``ip netns exec``) or one that forks (``timeout``).
 
 A launcher's work folder (:func:`new_workdir`) holds :data:`OWNER_FILE` (its PID and the
 kernel's start time of that PID, so a reused PID is not mistaken for it); the next launcher
@@ -34,6 +35,7 @@ __all__ = [
     "PARENT_ENV",
     "WORKDIR_PREFIX",
     "new_workdir",
+    "parent_token",
     "process_start",
     "reclaim_workdirs",
     "watch_parent",
@@ -46,6 +48,23 @@ OWNER_FILE = "launcher.json"
 KEEP_FILE = "KEEP"
 
 
+def parent_token(pid: int | None = None) -> str:
+    """``"<pid>:<start time>"`` of ``pid`` (default: this process), the value of
+    :data:`PARENT_ENV`."""
+    pid = os.getpid() if pid is None else pid
+    return f"{pid}:{process_start(pid)}"
+
+
+def _alive(pid: int, start: int) -> bool:
+    """``pid`` runs (not a zombie) and is the process that started at ``start``."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii", errors="replace")
+    except OSError:
+        return False
+    fields = stat.rpartition(")")[2].split()
+    return len(fields) > 19 and fields[0] != "Z" and fields[19] == str(start)
+
+
 def watch_parent(
     stop: threading.Event,
     *,
@@ -56,18 +75,19 @@ def watch_parent(
     """Set ``stop`` when the launcher named by ``$FMPC_PARENT_PID`` is gone; exit after ``grace``.
 
     Returns the watching (daemon) thread, or ``None`` when the variable is unset (a process
-    started by hand) or malformed. A parent already gone at the call stops at once.
+    started by hand) or malformed. A launcher already gone at the call stops at once.
     """
     raw = (os.environ if env is None else env).get(PARENT_ENV, "")
+    pid_text, _, start_text = raw.partition(":")
     try:
-        parent = int(raw)
+        parent, start = int(pid_text), int(start_text)
     except ValueError:
         return None
     if parent <= 1:
         return None
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while _alive(parent, start):
             time.sleep(poll)
         stop.set()
         time.sleep(grace)

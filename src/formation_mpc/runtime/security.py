@@ -86,7 +86,7 @@ def access_control(identities: Sequence[str]) -> dict[str, Any]:
     if not ids or ids[0] != _COORDINATOR or len(set(ids)) != len(ids):
         raise InputError("identities", "must start with 'coordinator' and be unique")
     for name in ids:
-        if not isinstance(name, str) or not _NAME.match(name):
+        if not isinstance(name, str) or not _NAME.fullmatch(name):
             raise InputError("identities", f"must be letters, digits, '_' or '-', got {name!r}")
     shared = [
         _rule("declare-in", _DECLARE, "ingress", ["formation/**"]),
