@@ -31,6 +31,7 @@ from formation_mpc.runtime.lifetime import (
     reclaim_workdirs,
 )
 from formation_mpc.scenario import default_scenario
+from test_distributed import _alive_with  # live formation_mpc processes by command line
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
 
@@ -42,22 +43,6 @@ def _env(tmp: Path) -> dict[str, str]:
     """The launcher's environment: its own temporary folder, so its work folders are seen."""
     tmp.mkdir(parents=True, exist_ok=True)
     return {**os.environ, "OPENBLAS_NUM_THREADS": "1", "TMPDIR": str(tmp), "NO_COLOR": "1"}
-
-
-def _fleet_pids(marker: str) -> list[int]:
-    """Live (non-zombie) formation_mpc processes whose command line holds ``marker``."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (d / "stat").read_text().rpartition(")")[2].split()[0]
-        except (OSError, IndexError):
-            continue
-        if marker in cmd and "formation_mpc" in cmd and state != "Z":
-            out.append(int(d.name))
-    return out
 
 
 def _run(args: list[str], tmp: Path, timeout: float) -> subprocess.CompletedProcess[str]:
@@ -134,7 +119,7 @@ def test_a_vehicle_with_a_bad_key_file_stops_the_start(tmp_path: Path) -> None:
     assert not (kept / "keys").exists()
     assert not out.exists()
     assert elapsed < 15.0 + 5.0, elapsed  # the start-up bound; 5 s for this test's own start
-    assert _fleet_pids(str(kept)) == []
+    assert _alive_with(str(kept)) == []
     # nothing was driven: the coordinator never started its run
     ready = json.loads((kept / "coordinator.ready").read_text())
     assert ready["stage"] == "listening"
@@ -155,7 +140,7 @@ def test_swapped_identities_are_refused(tmp_path: Path) -> None:
     assert line.startswith(("error: vehicle l1: ", "error: vehicle r1: ")), line
     assert "certificate" in line
     kept = Path(line.rsplit("(logs kept in ", 1)[1].rstrip(")"))
-    assert _fleet_pids(str(kept)) == []
+    assert _alive_with(str(kept)) == []
 
 
 def test_kill_9_of_the_launcher_leaves_no_process_and_the_next_start_reclaims(
@@ -178,11 +163,11 @@ def test_kill_9_of_the_launcher_leaves_no_process_and_the_next_start_reclaims(
 
         assert wait_for(started, 120.0, poll=0.1), "the fleet did not start"
         work = next(tmp.glob(f"{WORKDIR_PREFIX}*"))
-        assert len(_fleet_pids(str(work))) == len(IDS) + 2  # vehicles, plant, coordinator
+        assert len(_alive_with(str(work))) == len(IDS) + 2  # vehicles, plant, coordinator
         launcher.kill()
         launcher.wait(10)
         time.sleep(2.0)
-        assert _fleet_pids(str(work)) == []
+        assert _alive_with(str(work)) == []
     finally:
         if launcher.poll() is None:
             launcher.kill()
@@ -195,7 +180,7 @@ def test_kill_9_of_the_launcher_leaves_no_process_and_the_next_start_reclaims(
 
 def _run_id_of(work: Path) -> str:
     """The ``--run`` of the coordinator started in ``work`` (from its command line)."""
-    for pid in _fleet_pids(str(work)):
+    for pid in _alive_with(str(work)):
         argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
         if "coordinator" in argv and "--run" in argv:
             return argv[argv.index("--run") + 1]

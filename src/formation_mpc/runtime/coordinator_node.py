@@ -56,7 +56,7 @@ from formation_mpc.runtime.tally import SeqTally
 from formation_mpc.scheme.config import Scenario, SchemeOptions
 from formation_mpc.scheme.coordinator import CoordinatorCommand, Scheme
 from formation_mpc.scheme.docking import docking_update
-from formation_mpc.trajectory.feedback import hysteresis_wrap, to_goal_frame
+from formation_mpc.trajectory.feedback import rewrap_heading, to_goal_frame
 from formation_mpc.trajectory.terminal import in_target
 from formation_mpc.vehicle import arc_step
 
@@ -64,10 +64,6 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 _EPS = 1e-9
-
-
-def _rewrap(theta: float, goal_heading: float) -> float:
-    return float(goal_heading + hysteresis_wrap(theta - goal_heading))
 
 
 class Coordinator:
@@ -102,7 +98,7 @@ class Coordinator:
         m = self.scheme.n
         gh = float(self.scheme.goal[2])
         self.reference = np.array(scenario.reference_initial, dtype=float)
-        self.reference[2] = _rewrap(self.reference[2], gh)
+        self.reference[2] = rewrap_heading(self.reference[2], gh)
         self.measured = np.array(scenario.initial_poses, dtype=float)
         self.seen = np.full(m, -math.inf)  # time of each vehicle's latest state
         self.status = np.full(
@@ -177,7 +173,7 @@ class Coordinator:
         if isinstance(t_start, int | float) and math.isfinite(t_start):
             self.t_start = float(t_start)
         self.reference = ref
-        self.reference[2] = _rewrap(float(ref[2]), float(self.scheme.goal[2]))
+        self.reference[2] = rewrap_heading(float(ref[2]), float(self.scheme.goal[2]))
         # a restarted coordinator judges the docking again from fresh measurements
         self.status = np.where(status == DockingStatus.PARKED, status, DockingStatus.FOLLOWING)
 
@@ -334,7 +330,7 @@ class Coordinator:
         self._docking_log.extend((d.solve_time_s, bool(d.feasible)) for d in cmd.docking)
         corner = np.zeros(2) if cmd.arrived else cmd.corner
         nxt = arc_step(self.reference.reshape(3, 1), corner.reshape(2, 1), cmd.stop_after)[:, 0]
-        nxt[2] = _rewrap(float(nxt[2]), float(scheme.goal[2]))
+        nxt[2] = rewrap_heading(float(nxt[2]), float(scheme.goal[2]))
         if not np.all(np.isfinite(nxt)):
             raise NumericalError("coordinator: non-finite reference state")
         self.reference = np.asarray(nxt, dtype=float)

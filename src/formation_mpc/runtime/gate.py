@@ -39,8 +39,8 @@ from formation_mpc.onboard.messages import (
     decode_parameters,
     decode_state,
 )
-from formation_mpc.runtime.bus import DEFAULT_RUN, PLANT, ROOT, check_run
 from formation_mpc.runtime.schedule import SCHEDULE_SIZE, decode_schedule
+from formation_mpc.runtime.topics import DEFAULT_RUN, PLANT, ROOT, check_run
 
 __all__ = ["COORDINATOR", "KINDS", "Gate", "key_kind", "parse_key", "sender_of"]
 

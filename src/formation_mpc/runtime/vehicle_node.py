@@ -44,19 +44,13 @@ from formation_mpc.onboard.filter import ParameterFilter, judge_state
 from formation_mpc.onboard.messages import ParameterMessage, StateMessage, encode
 from formation_mpc.onboard.modes import ReferenceMode, StateFlag, reference_mode
 from formation_mpc.plant import plant_step
-from formation_mpc.runtime.bus import (
-    DEFAULT_RUN,
-    Bus,
-    alive_prefix,
-    check_run,
-    params_key,
-    state_key,
-)
+from formation_mpc.runtime.bus import Bus
 from formation_mpc.runtime.driver import RemotePlant, send_schedule
 from formation_mpc.runtime.gate import COORDINATOR, Gate
 from formation_mpc.runtime.reports import VehicleReport, VehicleTick, vehicle_report
 from formation_mpc.runtime.settings import RuntimeSettings, VehicleConfig, new_epoch
-from formation_mpc.trajectory.feedback import hysteresis_wrap, to_goal_frame, to_world_frame
+from formation_mpc.runtime.topics import DEFAULT_RUN, alive_prefix, check_run, params_key, state_key
+from formation_mpc.trajectory.feedback import rewrap_heading, to_goal_frame, to_world_frame
 
 __all__ = ["VehicleNode", "VehicleReport", "VehicleTick"]
 
@@ -64,10 +58,6 @@ FloatArray = NDArray[np.float64]
 
 _EPS = 1e-9
 _GRID_EPS = 1e-6  # relative: an instant within 1e-6 h of a multiple of h is on it
-
-
-def _rewrap(theta: float, goal_heading: float) -> float:
-    return float(goal_heading + hysteresis_wrap(theta - goal_heading))
 
 
 class VehicleNode:
@@ -112,7 +102,7 @@ class VehicleNode:
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise InputError("initial_pose", "must be three finite numbers x, y, theta")
         self.pose = p.copy()
-        self.pose[2] = _rewrap(self.pose[2], self.gh)
+        self.pose[2] = rewrap_heading(self.pose[2], self.gh)
         self.filter = ParameterFilter(self.settings.filter, vehicle=self.index)
         rs = self.settings
         gate = Gate("params", keys, run=run, fleet=config.fleet_size, bounds=rs.filter, clock=clock)
@@ -211,7 +201,7 @@ class VehicleNode:
             col, _, clipped = plant_step(col, wheels, self.noise.reshape(2, 1), t_b - t_a)
             self.applied_saturated += int(clipped[0])
         pose = np.asarray(col, dtype=float)[:, 0]
-        pose[2] = _rewrap(float(pose[2]), self.gh)
+        pose[2] = rewrap_heading(float(pose[2]), self.gh)
         if not np.all(np.isfinite(pose)):
             raise NumericalError(f"vehicle {self.vehicle_id}: non-finite pose")
         self.pose = pose

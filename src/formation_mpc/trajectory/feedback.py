@@ -32,6 +32,7 @@ __all__ = [
     "hysteresis_wrap",
     "in_target",
     "realise_matrix",
+    "rewrap_heading",
     "sigma_aux",
     "switching_function",
     "to_goal_frame",
@@ -49,6 +50,12 @@ def hysteresis_wrap(theta: ArrayLike, band: float = WRAP_BAND) -> FloatArray:
     if not far.any():  # nothing to wrap: the same values without the trigonometry
         return np.array(th, dtype=float)
     return np.asarray(np.where(far, wrap_angle(th), th), dtype=float)
+
+
+def rewrap_heading(theta: float, goal_heading: float) -> float:
+    """One heading kept within the hysteresis band around ``goal_heading`` (the runtime's
+    nodes keep their poses' and the reference's headings so, as the simulation does)."""
+    return float(goal_heading + hysteresis_wrap(theta - goal_heading))
 
 
 def to_goal_frame(states: ArrayLike, goal: ArrayLike) -> FloatArray:
