@@ -286,7 +286,10 @@ def test_fault_matrix_kill_restart_and_freeze(tmp_path: Path) -> None:
     # r1 frozen and l1 killed: their children lost their parent, the coordinator lost each
     # of them (and held the fleet still until they were back); the coordinator's loss
     # stopped everybody (hold expired)
-    assert coords[0]["lost_events"] >= 2  # (a process starved > 0.25 s by load adds one)
+    # r1's 2 s freeze is always seen (>> lost_after 0.25 s + a period); l1's restart may be
+    # back before a period finds it silent for lost_after (a bundled vehicle restarts in about
+    # 0.5 s; CI saw 1 lost event once), so its restart is asserted by its new epoch instead
+    assert coords[0]["lost_events"] >= 1  # (a process starved > 0.25 s by load adds one)
     assert coords[0]["holds"] >= 1
     assert comm["stale_events"] >= 4
     assert comm["safe_mode_events"] >= len(sc.tree.ids)

@@ -189,10 +189,10 @@ def _run_id_of(work: Path) -> str:
 
 def _outsider(port: int, run: str, n: int) -> int:
     """A plain-TCP Zenoh peer that knows the run's exact keys and publishes ``n`` forged
-    parameter messages (a newer epoch, a matrix that drives away) on them; returns what a
-    second plain peer beside it received on ``formation/**`` (the forger's own puts included,
-    as Zenoh routes them between the two: that this is ``n`` shows the puts were made; the
-    fleet's traffic would come on top)."""
+    parameter messages (a newer epoch, a matrix that drives away) on them, once a second plain
+    peer beside it hears its probes; returns how many of the ``n`` (and of the fleet's traffic,
+    which would come on top) that peer received on ``formation/**``: that it is ``n`` shows the
+    puts were made."""
     import zenoh
 
     from formation_mpc.onboard.messages import ParameterMessage, encode
@@ -209,12 +209,20 @@ def _outsider(port: int, run: str, n: int) -> int:
 
     ear_at = f"tcp/127.0.0.1:{free_port()}"
     heard: list[int] = []
+    probes: list[int] = []
+
+    def hear(sample: zenoh.Sample) -> None:
+        (heard if len(sample.payload.to_bytes()) != 5 else probes).append(1)
+
     with (
         zenoh.open(config([ear_at], [f"tcp/127.0.0.1:{port}"])) as ear,
         zenoh.open(config([], [f"tcp/127.0.0.1:{port}", ear_at])) as z,
     ):  # a listener apart from the forger, linked to it
-        time.sleep(0.5)  # the forger's link to the ear
-        ear.declare_subscriber("formation/**", lambda sample: heard.append(1))
+        ear.declare_subscriber("formation/**", hear)
+        end = time.monotonic() + 10.0
+        while not probes and time.monotonic() < end:  # the forger's link to the ear is up
+            z.put(params_key(run), b"probe")
+            time.sleep(0.05)
         for seq in range(n):
             now = time.time()
             forged = ParameterMessage(
@@ -224,6 +232,7 @@ def _outsider(port: int, run: str, n: int) -> int:
             )  # fmt: skip
             z.put(params_key(run), encode(forged))
             time.sleep(0.01)
+        wait_for(lambda: len(heard) >= n, 5.0, poll=0.02)
     return len(heard)
 
 
