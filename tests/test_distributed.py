@@ -40,7 +40,10 @@ from formation_mpc.scheme.coordinator import Scheme
 from formation_mpc.simulation import simulate
 from formation_mpc.simulation.metrics import compute_metrics
 
-pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
+pytestmark = [
+    pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux"),
+    pytest.mark.slow,  # real fleets of processes in real time
+]
 
 ENV = {"OPENBLAS_NUM_THREADS": "1"}
 

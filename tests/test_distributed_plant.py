@@ -456,6 +456,7 @@ def _closed_loop(sc: Scenario, laws: ModeLaws, remote: bool, duration: float) ->
     }
 
 
+@pytest.mark.slow
 def test_vehicles_driving_the_plant_stand_in_equal_the_in_vehicle_plant(
     two_laws: ModeLaws,
 ) -> None:
@@ -501,6 +502,7 @@ def _plant_fleet(tmp_path: Path, duration: float) -> tuple[Scenario, FleetPlan, 
     return sc, plan, plan.workdir / "coordinator.state.json"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
 def test_kill_9_of_the_plant_puts_every_vehicle_in_safe_mode(tmp_path: Path) -> None:
     """The plant stand-in killed mid-manoeuvre: every vehicle, without a fresh pose for
@@ -531,6 +533,7 @@ def test_kill_9_of_the_plant_puts_every_vehicle_in_safe_mode(tmp_path: Path) -> 
         assert np.any(~safe[times < last_pose]), vid  # it was driving before
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
 def test_kill_9_and_restart_of_the_plant_resumes_from_its_checkpoint(tmp_path: Path) -> None:
     """The plant stand-in killed mid-manoeuvre and restarted 1 s later: it goes on from its
@@ -674,6 +677,7 @@ def test_plant_command_rejects_bad_options_in_one_line(args: list[str], field: s
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
 def test_plant_process_with_keys_under_attack_exits_on_sigterm(
     tmp_path: Path, keydir: Path

@@ -101,6 +101,7 @@ def test_without_a_flood_a_valid_peer_gets_through_within_2_s(
     strict=True,
     reason="Zenoh 1.10 TLS listener: 100 ms accept throttle per failed handshake (1,200 -> 120 s)",
 )
+@pytest.mark.slow
 def test_a_valid_peer_gets_through_within_10_s_of_1200_connects(
     keys: Path, listener: tuple[int, threading.Event]
 ) -> None:

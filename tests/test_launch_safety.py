@@ -33,7 +33,10 @@ from formation_mpc.runtime.lifetime import (
 from formation_mpc.scenario import default_scenario
 from test_distributed import _alive_with  # live formation_mpc processes by command line
 
-pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux")
+pytestmark = [
+    pytest.mark.skipif(sys.platform != "linux", reason="process control is POSIX/Linux"),
+    pytest.mark.slow,  # real fleets of processes in real time
+]
 
 CLI = [sys.executable, "-m", "formation_mpc.cli"]
 IDS = tuple(default_scenario().tree.ids)

@@ -69,6 +69,7 @@ def two_hosts() -> Iterator[tuple[str, str]]:
         assert not ({ns_c, ns_v} & set(_ip("netns", "list").stdout.split()))
 
 
+@pytest.mark.slow
 def test_coordinator_and_vehicles_on_two_hosts_with_keys(
     two_hosts: tuple[str, str], tmp_path: Path
 ) -> None:

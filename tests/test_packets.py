@@ -363,6 +363,7 @@ KEYED = (
 @pytest.mark.parametrize(
     ("keyed", "expect"), [(False, PLAIN), (True, KEYED)], ids=["plain", "keyed"]
 )
+@pytest.mark.slow
 def test_a_fleet_under_the_crash_packets_keeps_running(
     tmp_path: Path, keydir: Path, keyed: bool, expect: tuple[list[Any], list[Any]]
 ) -> None:
