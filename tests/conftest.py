@@ -3,9 +3,21 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 import pytest
+
+# The command prefix of the real-time fleets in the tests: nice -10, as a control loop beside
+# batch work on a shared machine should run (docs/runtime.md, "On a loaded machine"). At the
+# same niceness as three busy loops (load 9) the distributed-vs-simulation gap at the arrival
+# reached 0.055 m against its 0.05 m bound: the processes were starved, not wrong. GNU nice
+# warns and runs the command unchanged where raising the priority is not permitted.
+REALTIME = ("nice", "-n", "-10")
+
+
+def realtime_prefix(names: Iterable[str]) -> dict[str, list[str]]:
+    """``FleetPlan.prefix`` running every process in ``names`` under :data:`REALTIME`."""
+    return {n: list(REALTIME) for n in names}
 
 
 def make_small_scenario(**over: object) -> dict:

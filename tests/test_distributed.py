@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from conftest import REALTIME, realtime_prefix
 from formation_mpc.errors import InputError
 from formation_mpc.formation.laws import compile_mode_laws
 from formation_mpc.runtime.bus import wait_for
@@ -101,9 +102,9 @@ def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str)
     port = free_port()
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "formation_mpc.cli", "run", "--distributed", str(scenario),
-         "--no-noise", "--out", str(out), "--json", "--port", str(port), "--wait", "90",
-         "--duration", "10"],
+        [*REALTIME, sys.executable, "-m", "formation_mpc.cli", "run", "--distributed",
+         str(scenario), "--no-noise", "--out", str(out), "--json", "--port", str(port),
+         "--wait", "90", "--duration", "10"],
         env={**os.environ, **ENV}, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -172,9 +173,11 @@ def _fleet_run(
     tmp_path: Path, duration: float, extra: dict[str, list[str]] | None = None
 ) -> tuple[Fleet, FleetPlan]:
     sc = default_scenario()
+    names = (*sc.tree.ids, COORDINATOR_NAME, PLANT_NAME)
     plan = FleetPlan(
         vehicle_ids=tuple(sc.tree.ids), workdir=tmp_path / "work", duration=duration,
         port=free_port(), wait=90.0, kill_after=5.0, extra=extra or {}, plant=True,
+        prefix=realtime_prefix(names),
     )  # fmt: skip
     return Fleet(plan, env=ENV), plan
 

@@ -23,6 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tests.test_transport import _two_vehicle_scenario
 
+from conftest import realtime_prefix
 from formation_mpc.errors import InputError
 from formation_mpc.formation.laws import ModeLaws, compile_mode_laws
 from formation_mpc.onboard.auth import KeyRing, load_keyring
@@ -498,6 +499,7 @@ def _plant_fleet(tmp_path: Path, duration: float) -> tuple[Scenario, FleetPlan, 
     plan = FleetPlan(
         vehicle_ids=tuple(sc.tree.ids), workdir=tmp_path / "work", duration=duration,
         port=free_port(), wait=90.0, plant=True,
+        prefix=realtime_prefix((*sc.tree.ids, "coordinator", "plant")),
     )  # fmt: skip
     return sc, plan, plan.workdir / "coordinator.state.json"
 

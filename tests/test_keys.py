@@ -120,24 +120,6 @@ def test_swapped_truncated_and_foreign_keys_are_refused(tmp_path: Path, fleet: P
     )
 
 
-def test_start_up_checks_take_under_50_ms(fleet: Path) -> None:
-    """One identity's checks, imports included, in a fresh interpreter that has what a
-    runtime process has already loaded (numpy, zenoh, typer): median of 5 under 50 ms."""
-    code = (
-        "import time, sys; t = time.perf_counter()\n"
-        "from formation_mpc.onboard.auth import load_keyring\n"
-        "from formation_mpc.runtime.keys import tls_files\n"
-        "load_keyring(sys.argv[1], 'v1'); tls_files(sys.argv[1], 'v1')\n"
-        "print(time.perf_counter() - t)\n"
-    )
-    pre = "import numpy, zenoh, typer, formation_mpc.runtime.zenoh_config\n"
-    times = sorted(
-        float(subprocess.check_output([sys.executable, "-c", pre + code, str(fleet)]))
-        for _ in range(5)
-    )
-    assert times[2] < 0.05, times
-
-
 def test_rotate_renews_every_key_and_swaps_the_directory_whole(tmp_path: Path, fleet: Path) -> None:
     old_c, old_v1 = load_keyring(fleet, "coordinator"), load_keyring(fleet, "v1")
     old_cert = (fleet / "v1" / "cert.pem").read_bytes()

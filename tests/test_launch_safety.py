@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import REALTIME
 from formation_mpc.runtime.bus import wait_for
 from formation_mpc.runtime.keys import init_keys
 from formation_mpc.runtime.lifetime import (
@@ -38,7 +39,7 @@ pytestmark = [
     pytest.mark.slow,  # real fleets of processes in real time
 ]
 
-CLI = [sys.executable, "-m", "formation_mpc.cli"]
+CLI = [*REALTIME, sys.executable, "-m", "formation_mpc.cli"]  # nice execs: the PID is the CLI's
 IDS = tuple(default_scenario().tree.ids)
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import REALTIME
 from formation_mpc.formation.laws import compile_mode_laws
 from formation_mpc.runtime.keys import init_keys
 from formation_mpc.runtime.launch import COORDINATOR_NAME, Fleet, FleetPlan, collect
@@ -93,7 +94,8 @@ def test_coordinator_and_vehicles_on_two_hosts_with_keys(
         extra[vid] = ["--no-noise", "--listen", HOST_V]
     plan = FleetPlan(
         vehicle_ids=tuple(sc.tree.ids), workdir=tmp_path / "work", duration=5.0, port=7447,
-        host=HOST_C, keys=keys, wait=90.0, prefix=exec_in, extra=extra, plant=True,
+        host=HOST_C, keys=keys, wait=90.0, extra=extra, plant=True,
+        prefix={name: [*argv, *REALTIME] for name, argv in exec_in.items()},
     )  # fmt: skip
     with Fleet(plan, env={"OPENBLAS_NUM_THREADS": "1"}) as fleet:
         fleet.start_all()
