@@ -88,7 +88,14 @@ def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str)
     """The default scenario (disturbances off: both sides deterministic, its first 10 s: the
     docking step is over by 6.2 s) as 6 processes follows the in-process simulation to 0.05 m
     up to the reference's arrival and ends within 0.05 m of its final poses, 0 messages lost;
-    with k^A at the reference's state (default) and at each vehicle's own state ("own")."""
+    with k^A at the reference's state (default) and at each vehicle's own state ("own").
+
+    It compares the control loop with the simulation, so it runs ``--insecure`` (plain, as it
+    always did): with the keyed default the TLS latency (parameter p99 75 vs 52 ms plain,
+    BENCHMARKS.md) enters the comparison, and a quiet CI run once saw 0.053 m at the arrival.
+    The keyed default's own figures: ``benchmarks/bench_distributed_match.py`` (10 keyed runs:
+    0 lost, 0 rejected, final gap 0.010-0.049 m with noise) and
+    ``test_launch_safety.py::test_a_second_fleet_on_a_taken_port_starts_nothing``."""
     from formation_mpc.scenario import load_scenario
     from formation_mpc.scenario.dump import scenario_to_toml
 
@@ -103,8 +110,8 @@ def test_run_distributed_matches_the_simulation(tmp_path: Path, evaluation: str)
     out = tmp_path / "run"
     proc = subprocess.run(
         [*REALTIME, sys.executable, "-m", "formation_mpc.cli", "run", "--distributed",
-         str(scenario), "--no-noise", "--out", str(out), "--json", "--port", str(port),
-         "--wait", "90", "--duration", "10"],
+         str(scenario), "--insecure", "--no-noise", "--out", str(out), "--json",
+         "--port", str(port), "--wait", "90", "--duration", "10"],
         env={**os.environ, **ENV}, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
