@@ -305,7 +305,18 @@ def test_fault_matrix_kill_restart_and_freeze(tmp_path: Path) -> None:
     assert coords[0]["lost_events"] >= 1  # (a process starved > 0.25 s by load adds one)
     assert coords[0]["holds"] >= 1
     assert comm["stale_events"] >= 4
-    assert comm["safe_mode_events"] >= len(sc.tree.ids)
+    # while the coordinator was gone every vehicle stood in safe mode: checked per vehicle on
+    # the ticks of each full report (l1's killed incarnation left only its trace), from the
+    # hold's end after the kill to the restarted coordinator's first period. (An aggregate
+    # safe_mode_events >= 5 here relied on an extra event of r1's or l1's: CI saw 4 twice.)
+    gone = (killed_at + 0.3 + 0.1, coords[0]["log"]["sample_times"][0] - 0.1)
+    assert gone[1] - gone[0] > 0.5  # the restart took longer than the hold
+    for vid in ("lead", "r1", "l2", "r2"):
+        rep = json.loads(fleet.reports(vid)[0].read_text())
+        t_v, safe_v = np.asarray(rep["times"]), np.asarray(rep["safe_mode"], dtype=bool)
+        during_gone = (t_v > gone[0]) & (t_v < gone[1])
+        assert during_gone.sum() > 10 and safe_v[during_gone].all(), vid
+    assert comm["safe_mode_events"] >= len(sc.tree.ids) - 1
     assert coords[0]["restarts"]["l1"] == 1
     assert metrics["min_separation"] > 2 * sc.vehicle_radius
     assert metrics["final_slot_error_max"] <= sc.slot_tolerance, metrics
