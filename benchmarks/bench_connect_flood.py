@@ -26,6 +26,7 @@ import zenoh
 
 from _results import results_text
 from formation_mpc.runtime.keys import init_keys, tls_files
+from formation_mpc.runtime.launch import free_port
 from formation_mpc.runtime.security import access_control
 from formation_mpc.runtime.zenoh_config import FLOOD_DEFAULTS, ZenohSettings
 
@@ -40,12 +41,6 @@ NOTE = [
 OUT = Path(__file__).with_name("RESULTS_connect_flood.md")
 IDS = ("coordinator", "v1", "plant")
 KEY = "formation/bench/vehicle/v1/state"  # v1 may put it, the coordinator receives it
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def config(settings: ZenohSettings, old: bool) -> Any:

@@ -21,17 +21,12 @@ import pytest
 import zenoh
 
 from formation_mpc.runtime.keys import init_keys, tls_files
+from formation_mpc.runtime.launch import free_port
 from formation_mpc.runtime.security import access_control
 from formation_mpc.runtime.zenoh_config import TLS_HANDSHAKE_TIMEOUT_MS, ZenohSettings
 
 IDS = ("coordinator", "v1", "plant")
 KEY = "formation/flood/vehicle/v1/state"  # v1 may put it, the coordinator receives it
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def session(settings: ZenohSettings) -> Any:
