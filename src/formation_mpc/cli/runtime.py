@@ -96,12 +96,14 @@ def _stop_on_signal() -> threading.Event:
 
 
 def _run_id(value: str) -> str:
+    """``--run``, checked by the keys' own rule (``runtime.topics.check_run``)."""
     from formation_mpc.errors import InputError
+    from formation_mpc.runtime.topics import check_run
 
-    ok = all(c.isascii() and (c.isalnum() or c in "_-") for c in value)
-    if not (ok and 1 <= len(value) <= 32):
-        raise InputError("--run", f"must be 1-32 letters, digits, '_' or '-', got {value!r}")
-    return value
+    try:
+        return check_run(value)
+    except InputError as exc:
+        raise InputError("--run", exc.problem) from None
 
 
 def _ready(path: Path | None, stage: str, **info: Any) -> None:
